@@ -1,0 +1,1 @@
+"""HTTP layer: parse and validate, call a service, shape the response."""

@@ -1,0 +1,86 @@
+"""Sign-in, sign-out and who-am-I."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Request, Response
+from pydantic import Field
+
+from app.api.deps import CSRF_COOKIE, DB, SESSION_COOKIE, client_ip, get_principal, get_settings
+from app.api.schemas import In, Out
+from app.errors import AuthError
+from app.services import auth as auth_service
+from app.services.auth import Principal
+
+router = APIRouter(prefix="/auth", tags=["auth"])
+
+
+class LoginIn(In):
+    """Username and password."""
+
+    username: str = Field(min_length=1, max_length=64)
+    password: str = Field(min_length=1, max_length=1024)
+
+
+class MeOut(Out):
+    """The signed-in principal."""
+
+    name: str
+    kind: str
+    scopes: list[str]
+    role: str | None = None
+    csrf_token: str | None = None
+
+
+@router.post("/login", response_model=MeOut)
+def login(body: LoginIn, request: Request, response: Response, db: DB) -> MeOut:
+    """Check the password and start a session (HttpOnly cookie plus a CSRF token)."""
+    settings = get_settings(request)
+    ip = client_ip(request)
+    auth_service.check_login_rate(
+        db, body.username, ip, settings.login_max_failures, settings.login_window_s
+    )
+    user = auth_service.authenticate(db, body.username, body.password, ip)
+    if user is None:
+        db.commit()  # keep the failed attempt for rate limiting
+        raise AuthError("wrong username or password")
+    token, csrf = auth_service.start_session(db, user, settings.session_ttl_s)
+    db.commit()
+    common = {
+        "max_age": settings.session_ttl_s,
+        "secure": settings.cookie_secure,
+        "samesite": "strict",
+        "path": "/",
+    }
+    response.set_cookie(SESSION_COOKIE, token, httponly=True, **common)  # type: ignore[arg-type]
+    response.set_cookie(CSRF_COOKIE, csrf, httponly=False, **common)  # type: ignore[arg-type]
+    scopes = sorted(auth_service.ROLE_SCOPES[user.role])
+    return MeOut(name=user.username, kind="user", scopes=scopes, role=user.role, csrf_token=csrf)
+
+
+@router.post("/logout", status_code=204)
+def logout(
+    request: Request, response: Response, db: DB, _: Annotated[Principal, Depends(get_principal)]
+) -> Response:
+    """End the session of this cookie."""
+    token = request.cookies.get(SESSION_COOKIE)
+    if token:
+        auth_service.end_session(db, token)
+        db.commit()
+    response = Response(status_code=204)
+    response.delete_cookie(SESSION_COOKIE, path="/")
+    response.delete_cookie(CSRF_COOKIE, path="/")
+    return response
+
+
+@router.get("/me", response_model=MeOut)
+def me(principal: Annotated[Principal, Depends(get_principal)]) -> MeOut:
+    """Who is calling, with what scopes."""
+    return MeOut(
+        name=principal.name,
+        kind=principal.kind,
+        scopes=sorted(principal.scopes),
+        role=principal.role,
+        csrf_token=principal.csrf_token,
+    )

@@ -1,0 +1,108 @@
+"""DEM upload, description, hillshade and deletion."""
+
+from __future__ import annotations
+
+import json
+import math
+from datetime import datetime
+from typing import Annotated, Any
+
+from fastapi import APIRouter, File, Form, Path, UploadFile
+from fastapi.responses import Response
+
+from app.api.deps import DB, Admin, Paging, Reader
+from app.api.schemas import ListOf, Out
+from app.errors import InvalidError
+from app.services import dems as dem_service
+
+router = APIRouter(prefix="/dems", tags=["dems"])
+Id = Annotated[int, Path(ge=1, le=2**31 - 1)]
+
+
+class DemOut(Out):
+    """What PitWatch knows of a stored DEM."""
+
+    id: int
+    name: str
+    source_filename: str | None
+    crs: str
+    crs_wkt: str
+    epsg: int | None
+    resampled: bool
+    width: int
+    height: int
+    resolution_m: list[float]
+    bounds_wgs84: list[float]
+    min_height_m: float
+    max_height_m: float
+    nodata_fraction: float
+    sha256: str
+    created_at: datetime
+
+
+def _out(dem: Any) -> DemOut:
+    """A DemOut from a row."""
+    return DemOut.model_validate(
+        {**{k: getattr(dem, k) for k in DemOut.model_fields if k != "crs"}, "crs": dem.crs_name}
+    )
+
+
+@router.post("", response_model=DemOut, status_code=201)
+def upload_dem(
+    db: DB,
+    who: Admin,
+    file: Annotated[UploadFile, File(description="a single-band GeoTIFF of heights")],
+    name: Annotated[str, Form(min_length=1, max_length=200)],
+    nodata: Annotated[float | None, Form(description="height value meaning no data")] = None,
+) -> DemOut:
+    """Store a GeoTIFF DEM; one in degrees is resampled to the UTM zone of its centre."""
+    if nodata is not None and not math.isfinite(nodata):
+        raise InvalidError("nodata must be a finite number", ["body", "nodata"])
+    data = file.file.read()
+    dem = dem_service.create_dem(db, name, data, file.filename, nodata, who.actor)
+    db.commit()
+    return _out(dem)
+
+
+@router.get("", response_model=ListOf[DemOut])
+def list_dems(db: DB, _: Reader, page: Paging) -> dict[str, Any]:
+    """All DEMs."""
+    items, nxt = dem_service.list_dems(db, page.cursor, page.limit)
+    return {"items": [_out(d) for d in items], "next_cursor": nxt}
+
+
+@router.get("/{dem_id}", response_model=DemOut)
+def get_dem(dem_id: Id, db: DB, _: Reader) -> DemOut:
+    """One DEM."""
+    return _out(dem_service.get_dem(db, dem_id))
+
+
+@router.delete("/{dem_id}", status_code=204)
+def delete_dem(dem_id: Id, db: DB, who: Admin) -> Response:
+    """Delete a DEM that no camera uses."""
+    dem_service.delete_dem(db, dem_id, who.actor)
+    db.commit()
+    return Response(status_code=204)
+
+
+@router.get(
+    "/{dem_id}/hillshade.png",
+    response_class=Response,
+    responses={
+        200: {
+            "content": {"image/png": {}},
+            "description": "RGBA PNG on a Web Mercator grid; bounds in X-Bounds-WGS84",
+        }
+    },
+)
+def hillshade(dem_id: Id, db: DB, _: Reader) -> Response:
+    """Shaded relief of the DEM; header X-Bounds-WGS84 = [west, south, east, north]."""
+    png, bounds = dem_service.hillshade(db, dem_id)
+    return Response(
+        png,
+        media_type="image/png",
+        headers={
+            "X-Bounds-WGS84": json.dumps([round(b, 7) for b in bounds]),
+            "Cache-Control": "private, max-age=3600",
+        },
+    )

@@ -1,0 +1,104 @@
+"""Request dependencies: database unit of work, the caller, scope checks, paging."""
+
+from __future__ import annotations
+
+import hmac
+from collections.abc import Callable, Iterator
+from typing import Annotated
+
+from fastapi import Depends, Query, Request
+from sqlalchemy.orm import Session
+
+from app.config import Settings
+from app.errors import AuthError, ForbiddenError
+from app.services.auth import Principal, principal_from_key, principal_from_session
+
+SESSION_COOKIE = "pitwatch_session"
+CSRF_COOKIE = "pitwatch_csrf"
+CSRF_HEADER = "x-csrf-token"
+SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+
+
+def get_settings(request: Request) -> Settings:
+    """The settings the app was built with."""
+    return request.app.state.settings  # type: ignore[no-any-return]
+
+
+def get_db(request: Request) -> Iterator[Session]:
+    """One session per request; handlers commit their change, the rest is rolled back."""
+    session: Session = request.app.state.session_factory()
+    try:
+        yield session
+        if session.dirty or session.new:
+            session.commit()  # bookkeeping such as an API key's last_used_at
+    except Exception:
+        session.rollback()
+        raise
+    finally:
+        session.close()
+
+
+DB = Annotated[Session, Depends(get_db)]
+
+
+def client_ip(request: Request) -> str:
+    """The peer address (a reverse proxy should be configured to pass the real one)."""
+    return request.client.host if request.client else "unknown"
+
+
+def get_principal(request: Request, db: DB) -> Principal:
+    """Authenticate by bearer key or session cookie; cookie writes need the CSRF header."""
+    settings = get_settings(request)
+    auth = request.headers.get("authorization")
+    if auth:
+        scheme, _, key = auth.partition(" ")
+        if scheme.lower() != "bearer" or not key.strip():
+            raise AuthError("Authorization must be 'Bearer <api key>'")
+        return principal_from_key(db, key.strip(), settings.bootstrap_admin_key)
+    token = request.cookies.get(SESSION_COOKIE)
+    if not token:
+        raise AuthError("not signed in: send a session cookie or 'Authorization: Bearer <key>'")
+    principal = principal_from_session(db, token)
+    if principal is None:
+        raise AuthError("session expired or signed out")
+    if request.method not in SAFE_METHODS:
+        sent = request.headers.get(CSRF_HEADER, "")
+        if not sent or not hmac.compare_digest(sent, principal.csrf_token or ""):
+            raise ForbiddenError("missing or wrong X-CSRF-Token header for a cookie-signed write")
+    return principal
+
+
+def require(scope: str) -> Callable[..., Principal]:
+    """A dependency that authenticates and demands one scope."""
+
+    def check(principal: Annotated[Principal, Depends(get_principal)]) -> Principal:
+        if not principal.has(scope):
+            raise ForbiddenError(
+                f"this needs the '{scope}' scope; you have {sorted(principal.scopes)}"
+            )
+        return principal
+
+    check.__name__ = f"require_{scope}"
+    return check
+
+
+Reader = Annotated[Principal, Depends(require("read"))]
+Admin = Annotated[Principal, Depends(require("admin"))]
+Operator = Annotated[Principal, Depends(require("operate"))]
+Ingestor = Annotated[Principal, Depends(require("ingest"))]
+
+
+class Page:
+    """Cursor and limit query parameters of a list."""
+
+    def __init__(
+        self,
+        request: Request,
+        cursor: Annotated[str | None, Query(max_length=200)] = None,
+        limit: Annotated[int, Query(ge=1, le=500)] = 100,
+    ) -> None:
+        self.cursor = cursor
+        self.limit = min(limit, get_settings(request).max_page_size)
+
+
+Paging = Annotated[Page, Depends()]

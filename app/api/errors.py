@@ -1,0 +1,71 @@
+"""Map domain and validation errors to JSON `{"detail": …}` responses."""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+
+from app.errors import (
+    AuthError,
+    ConflictError,
+    ForbiddenError,
+    InvalidError,
+    NotFoundError,
+    RateLimitedError,
+    ServiceError,
+)
+
+log = logging.getLogger("pitwatch")
+_STATUS: list[tuple[type[ServiceError], int]] = [
+    (NotFoundError, 404),
+    (ConflictError, 409),
+    (InvalidError, 422),
+    (AuthError, 401),
+    (ForbiddenError, 403),
+    (RateLimitedError, 429),
+]
+
+
+def _clean(errors: list[Any]) -> list[dict[str, Any]]:
+    """Validation errors without their raw input (which may not be JSON-safe)."""
+    out = []
+    for e in errors:
+        out.append(
+            {
+                "loc": [str(x) if not isinstance(x, int) else x for x in e.get("loc", ())],
+                "msg": str(e.get("msg", "")),
+                "type": str(e.get("type", "")),
+            }
+        )
+    return out
+
+
+def install(app: FastAPI) -> None:
+    """Register the exception handlers on `app`."""
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(_: Request, exc: RequestValidationError) -> JSONResponse:
+        return JSONResponse({"detail": _clean(list(exc.errors()))}, status_code=422)
+
+    @app.exception_handler(ServiceError)
+    async def _service(_: Request, exc: ServiceError) -> JSONResponse:
+        status = next((s for t, s in _STATUS if isinstance(exc, t)), 400)
+        headers: dict[str, str] = {}
+        if isinstance(exc, InvalidError):
+            body: Any = [{"loc": exc.loc, "msg": exc.message, "type": "value_error"}]
+        else:
+            body = exc.message
+        if isinstance(exc, AuthError):
+            headers["WWW-Authenticate"] = "Bearer"
+        if isinstance(exc, RateLimitedError):
+            headers["Retry-After"] = str(exc.retry_after_s)
+        return JSONResponse({"detail": body}, status_code=status, headers=headers)
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unhandled error on %s %s", request.method, request.url.path)
+        return JSONResponse({"detail": "internal error"}, status_code=500)

@@ -1,0 +1,139 @@
+"""The `pitwatch` command line: serve, migrate, create-user, create-api-key."""
+
+from __future__ import annotations
+
+import argparse
+import getpass
+import sys
+from collections.abc import Sequence
+
+from app.config import get_settings
+from app.errors import ServiceError
+
+
+def _session():  # type: ignore[no-untyped-def]
+    """A database session on the configured database (migrated first)."""
+    from app.db.engine import make_engine, make_session_factory
+    from app.db.migrate import upgrade
+
+    url = get_settings().resolved_database_url()
+    upgrade(url)
+    return make_session_factory(make_engine(url))()
+
+
+def cmd_migrate(_: argparse.Namespace) -> int:
+    """Apply all migrations."""
+    from app.db.migrate import upgrade
+
+    url = get_settings().resolved_database_url()
+    upgrade(url)
+    print(f"database at {_redact(url)} is at the newest schema")
+    return 0
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    """Migrate, then run the HTTP server."""
+    import uvicorn
+
+    settings = get_settings()
+    cmd_migrate(args)
+    host, port = args.host or settings.host, args.port or settings.port
+    print(
+        f"PitWatch listening on http://{host}:{port}/  (API docs: http://{host}:{port}/docs)",
+        flush=True,
+    )
+    uvicorn.run(
+        "app.main:create_app",
+        factory=True,
+        host=host,
+        port=port,
+        workers=args.workers,
+        log_level=args.log_level,
+        proxy_headers=True,
+    )
+    return 0
+
+
+def cmd_create_user(args: argparse.Namespace) -> int:
+    """Create a dashboard user."""
+    from app.services.auth import create_user
+
+    if args.password_stdin:
+        password = sys.stdin.readline().rstrip("\n")
+    elif args.password is not None:
+        password = args.password
+    else:
+        password = getpass.getpass(f"password for {args.name}: ")
+        if getpass.getpass("again: ") != password:
+            print("passwords differ", file=sys.stderr)
+            return 2
+    with _session() as s:
+        user = create_user(s, args.name, args.role, password, "cli")
+        s.commit()
+        print(f"user {user.username!r} created with role {user.role} (id {user.id})")
+    return 0
+
+
+def cmd_create_api_key(args: argparse.Namespace) -> int:
+    """Create an API key and print it once."""
+    from app.services.auth import create_api_key, parse_scopes
+
+    with _session() as s:
+        row, key = create_api_key(s, args.name, parse_scopes(args.scopes), "cli")
+        s.commit()
+    print(f"API key {row.name!r} (id {row.id}, scopes {','.join(row.scopes)}):", file=sys.stderr)
+    print(key)
+    print("store it now: it is not shown again", file=sys.stderr)
+    return 0
+
+
+def _redact(url: str) -> str:
+    """A URL with any password hidden."""
+    if "@" in url and "://" in url:
+        scheme, rest = url.split("://", 1)
+        cred, host = rest.rsplit("@", 1)
+        return f"{scheme}://{cred.split(':', 1)[0]}:***@{host}"
+    return url
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of `pitwatch`."""
+    p = argparse.ArgumentParser(prog="pitwatch", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("serve", help="migrate the database and run the server")
+    s.add_argument("--host")
+    s.add_argument("--port", type=int)
+    s.add_argument("--workers", type=int, default=1, help="API processes (PostgreSQL only)")
+    s.add_argument("--log-level", default="info")
+    s.set_defaults(func=cmd_serve)
+
+    m = sub.add_parser("migrate", help="apply database migrations")
+    m.set_defaults(func=cmd_migrate)
+
+    u = sub.add_parser("create-user", help="create a dashboard user")
+    u.add_argument("name")
+    u.add_argument("--role", required=True, choices=["viewer", "supervisor", "admin"])
+    u.add_argument("--password", help="the password (else asked for)")
+    u.add_argument("--password-stdin", action="store_true", help="read the password from stdin")
+    u.set_defaults(func=cmd_create_user)
+
+    k = sub.add_parser("create-api-key", help="create an API key (printed once)")
+    k.add_argument("name")
+    k.add_argument("--scopes", required=True, help="comma-separated: ingest,read,operate,admin")
+    k.set_defaults(func=cmd_create_api_key)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the `pitwatch` command."""
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except ServiceError as exc:
+        print(f"error: {exc.message}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,54 @@
+"""Settings read from `PITWATCH_*` environment variables."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Process-wide configuration; every field maps to `PITWATCH_<NAME>`."""
+
+    model_config = SettingsConfigDict(env_prefix="PITWATCH_", extra="ignore")
+
+    data_dir: Path = Field(
+        default=Path("./pitwatch-data"), description="where the SQLite file lives"
+    )
+    database_url: str | None = Field(
+        default=None, description="SQLAlchemy URL; SQLite in data_dir if unset"
+    )
+    host: str = "127.0.0.1"
+    port: int = 8000
+    max_json_bytes: int = Field(
+        default=1_048_576, ge=1024, description="largest JSON body accepted"
+    )
+    max_upload_bytes: int = Field(
+        default=200 * 1_048_576, ge=1024, description="largest upload accepted"
+    )
+    bootstrap_admin_key: str | None = Field(
+        default=None, description="accepted as an admin API key"
+    )
+    session_ttl_s: int = Field(default=12 * 3600, ge=60)
+    cookie_secure: bool = False
+    login_max_failures: int = Field(default=5, ge=1, description="failed logins allowed per window")
+    login_window_s: int = Field(default=900, ge=1)
+    max_page_size: int = 500
+
+    def resolved_database_url(self) -> str:
+        """The database URL to use, defaulting to a SQLite file in the data directory."""
+        if self.database_url:
+            url = self.database_url
+            if url.startswith("postgresql://") or url.startswith("postgres://"):
+                url = "postgresql+psycopg://" + url.split("://", 1)[1]
+            return url
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        return f"sqlite:///{(self.data_dir / 'pitwatch.db').resolve()}"
+
+
+@lru_cache
+def get_settings() -> Settings:
+    """The settings of this process, read once from the environment."""
+    return Settings()

@@ -1,0 +1,1 @@
+"""Persistence: SQLAlchemy 2 models and the queries over them (never commits)."""

@@ -1,0 +1,215 @@
+"""Elevation models: GeoTIFF ingest into a metric float32 grid, and bilinear sampling."""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+
+import numpy as np
+import rasterio
+from affine import Affine
+from pyproj import CRS
+from rasterio.enums import ColorInterp, Resampling
+from rasterio.errors import RasterioIOError
+from rasterio.io import MemoryFile
+from rasterio.warp import calculate_default_transform, reproject, transform_bounds
+
+from app.geo.crs import WGS84, is_metric_projected, utm_crs_for
+from app.geo.errors import GeoError
+
+
+@dataclass(frozen=True)
+class DemGrid:
+    """Heights (float32, NaN = no data) on a north-up metric grid."""
+
+    heights: np.ndarray
+    transform: Affine
+    crs: CRS
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(rows, cols)."""
+        return self.heights.shape  # type: ignore[return-value]
+
+    def to_colrow(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Fractional (col, row) of cell centres for CRS coordinates."""
+        inv = ~self.transform
+        col = inv.a * x + inv.b * y + inv.c - 0.5
+        row = inv.d * x + inv.e * y + inv.f - 0.5
+        return col, row
+
+    def sample(self, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
+        """Bilinear height at CRS points; NaN outside the grid or next to no-data."""
+        xa, ya = np.atleast_1d(np.asarray(x, float)), np.atleast_1d(np.asarray(y, float))
+        col, row = self.to_colrow(xa, ya)
+        rows, cols = self.shape
+        out = np.full(xa.shape, np.nan)
+        ok = (col >= 0) & (row >= 0) & (col <= cols - 1) & (row <= rows - 1)
+        if not ok.any():
+            return out
+        c, r = col[ok], row[ok]
+        c0 = np.minimum(np.floor(c).astype(np.int64), max(cols - 2, 0))
+        r0 = np.minimum(np.floor(r).astype(np.int64), max(rows - 2, 0))
+        fc, fr = c - c0, r - r0
+        c1, r1 = np.minimum(c0 + 1, cols - 1), np.minimum(r0 + 1, rows - 1)
+        h = self.heights
+        out[ok] = (
+            h[r0, c0] * (1 - fc) * (1 - fr)
+            + h[r0, c1] * fc * (1 - fr)
+            + h[r1, c0] * (1 - fc) * fr
+            + h[r1, c1] * fc * fr
+        )
+        return out
+
+    def contains(self, x: float, y: float) -> bool:
+        """True when a CRS point lies within the grid's cell-centre extent."""
+        col, row = self.to_colrow(np.array([x]), np.array([y]))
+        rows, cols = self.shape
+        return bool(0 <= col[0] <= cols - 1 and 0 <= row[0] <= rows - 1)
+
+    def bounds_wgs84(self) -> list[float]:
+        """[west, south, east, north] in degrees."""
+        rows, cols = self.shape
+        left, top = self.transform.c, self.transform.f
+        right = left + self.transform.a * cols
+        bottom = top + self.transform.e * rows
+        return list(transform_bounds(self.crs, WGS84, left, bottom, right, top, densify_pts=21))
+
+
+@dataclass(frozen=True)
+class PreparedDem:
+    """A DEM ready to store: the grid, its GeoTIFF blob and what describes it."""
+
+    grid: DemGrid
+    blob: bytes
+    sha256: str
+    source_crs: str
+    resampled: bool
+
+
+def _read_single_band(data: bytes, nodata_override: float | None) -> tuple[np.ndarray, Affine, CRS]:
+    """Open a GeoTIFF from bytes, check it is a one-band height raster."""
+    try:
+        with MemoryFile(data) as mem, mem.open() as src:
+            if src.count != 1:
+                raise GeoError(
+                    f"raster has {src.count} bands; a DEM has exactly one band of heights "
+                    "(is this a colour image?)",
+                    "file",
+                )
+            if src.colorinterp and src.colorinterp[0] == ColorInterp.palette:
+                raise GeoError("raster is a palette colour image, not heights", "file")
+            if src.crs is None:
+                raise GeoError("raster has no CRS; a DEM must say where it is", "file")
+            try:
+                crs = CRS.from_user_input(src.crs.to_wkt())
+            except Exception as exc:
+                raise GeoError(f"raster CRS is unknown: {exc}", "file") from exc
+            if not (crs.is_geographic or crs.is_projected):
+                raise GeoError(f"raster CRS {crs.name!r} is not geographic or projected", "file")
+            t = src.transform
+            if t.b != 0 or t.d != 0 or t.e >= 0:
+                raise GeoError("raster is rotated or not north-up", "file")
+            band = src.read(1, masked=False).astype(np.float64)
+            nodata = nodata_override if nodata_override is not None else src.nodata
+            mask = ~np.isfinite(band)
+            if nodata is not None and np.isfinite(nodata):
+                mask |= band == nodata
+            band[mask] = np.nan
+            return band.astype(np.float32), t, crs
+    except RasterioIOError as exc:
+        raise GeoError(f"file is not a raster GDAL can read: {str(exc)[:120]}", "file") from exc
+
+
+def _to_metric(band: np.ndarray, t: Affine, crs: CRS) -> tuple[np.ndarray, Affine, CRS, bool]:
+    """Resample a grid in degrees (or non-metre units) to the UTM zone of its centre."""
+    if is_metric_projected(crs):
+        return band, t, crs, False
+    rows, cols = band.shape
+    left, top = t.c, t.f
+    right, bottom = left + t.a * cols, top + t.e * rows
+    w, s, e, n = transform_bounds(crs, WGS84, left, bottom, right, top, densify_pts=21)
+    dst_crs = utm_crs_for((w + e) / 2, (s + n) / 2)
+    dst_t, dw, dh = calculate_default_transform(crs, dst_crs, cols, rows, left, bottom, right, top)
+    out = np.full((dh, dw), np.nan, dtype=np.float32)
+    reproject(
+        band,
+        out,
+        src_transform=t,
+        src_crs=crs,
+        dst_transform=dst_t,
+        dst_crs=dst_crs,
+        src_nodata=np.nan,
+        dst_nodata=np.nan,
+        resampling=Resampling.bilinear,
+    )
+    return out, dst_t, dst_crs, True
+
+
+def grid_to_geotiff(grid: DemGrid) -> bytes:
+    """Encode a grid as a deflate-compressed float32 GeoTIFF with NaN no-data."""
+    rows, cols = grid.shape
+    profile = {
+        "driver": "GTiff",
+        "width": cols,
+        "height": rows,
+        "count": 1,
+        "dtype": "float32",
+        "crs": grid.crs.to_wkt(),
+        "transform": grid.transform,
+        "nodata": float("nan"),
+        "compress": "deflate",
+        "predictor": 3,
+        "tiled": True,
+        "blockxsize": 256,
+        "blockysize": 256,
+    }
+    with MemoryFile() as mem:
+        with mem.open(**profile) as dst:
+            dst.write(grid.heights, 1)
+        return bytes(mem.read())
+
+
+def grid_from_geotiff(blob: bytes) -> DemGrid:
+    """Decode a stored DEM blob."""
+    with MemoryFile(blob) as mem, mem.open() as src:
+        return DemGrid(
+            src.read(1).astype(np.float32), src.transform, CRS.from_wkt(src.crs.to_wkt())
+        )
+
+
+def prepare_dem(data: bytes, nodata_override: float | None = None) -> PreparedDem:
+    """Read an uploaded GeoTIFF, normalise no-data to NaN and make it metric."""
+    if not data:
+        raise GeoError("file is empty", "file")
+    band, t, crs = _read_single_band(data, nodata_override)
+    src_label = crs.to_wkt()
+    band, t, crs, resampled = _to_metric(band, t, crs)
+    if not np.isfinite(band).any():
+        raise GeoError("raster holds no valid heights (all no-data)", "file")
+    grid = DemGrid(band, t, crs)
+    return PreparedDem(
+        grid, grid_to_geotiff(grid), hashlib.sha256(data).hexdigest(), src_label, resampled
+    )
+
+
+def describe(grid: DemGrid) -> dict[str, object]:
+    """The facts the API reports about a grid."""
+    h = grid.heights
+    finite = np.isfinite(h)
+    unit = grid.crs.axis_info[0].unit_conversion_factor if grid.crs.axis_info else 1.0
+    return {
+        "width": int(h.shape[1]),
+        "height": int(h.shape[0]),
+        "resolution_m": [abs(grid.transform.a) * unit, abs(grid.transform.e) * unit],
+        "transform": list(grid.transform)[:6],
+        "bounds_wgs84": grid.bounds_wgs84(),
+        "min_height_m": float(np.nanmin(h)),
+        "max_height_m": float(np.nanmax(h)),
+        "nodata_fraction": float(1.0 - finite.mean()),
+    }
+
+
+def rasterio_version() -> str:
+    """The rasterio/GDAL versions in use (for diagnostics)."""
+    return f"rasterio {rasterio.__version__}, GDAL {rasterio.__gdal_version__}"

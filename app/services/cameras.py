@@ -1,0 +1,129 @@
+"""Cameras: create, change, delete; a camera must stand on valid ground of its DEM."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.db import audit
+from app.db.models import Camera, Dem, Mine
+from app.db.pagination import paginate
+from app.errors import InvalidError, NotFoundError
+from app.geo.crs import WGS84, transformer
+from app.services import dem_cache
+
+CAMERA_FIELDS = (
+    "name",
+    "latitude",
+    "longitude",
+    "height_m",
+    "mast_height_m",
+    "image_width",
+    "image_height",
+    "dem_id",
+)
+
+
+def _mines(session: Session, ids: list[int]) -> list[Mine]:
+    """The mines with these ids; InvalidError naming the missing ones."""
+    if not ids:
+        return []
+    found = list(session.scalars(select(Mine).where(Mine.id.in_(ids))))
+    missing = sorted(set(ids) - {m.id for m in found})
+    if missing:
+        raise InvalidError(f"no mines with ids {missing}", ["body", "mine_ids"])
+    return found
+
+
+def ground_height(session: Session, dem_id: int, lat: float, lon: float) -> float:
+    """DEM height under a WGS84 point; InvalidError when off the DEM or on no-data."""
+    if session.get(Dem, dem_id) is None:
+        raise InvalidError(f"no DEM {dem_id}", ["body", "dem_id"])
+    grid = dem_cache.get_grid(session, dem_id)
+    x, y = transformer(WGS84, grid.crs).transform(lon, lat)
+    if not grid.contains(x, y):
+        raise InvalidError(
+            f"camera position ({lat}, {lon}) is outside DEM {dem_id}", ["body", "latitude"]
+        )
+    h = float(grid.sample(np.array([x]), np.array([y]))[0])
+    if not np.isfinite(h):
+        raise InvalidError(
+            f"camera position ({lat}, {lon}) is on a no-data cell of DEM {dem_id}",
+            ["body", "latitude"],
+        )
+    return h
+
+
+def _check_heights(height_m: float | None, mast_height_m: float | None) -> None:
+    """Exactly one of height_m and mast_height_m."""
+    if (height_m is None) == (mast_height_m is None):
+        raise InvalidError("give exactly one of height_m and mast_height_m", ["body", "height_m"])
+
+
+def create_camera(session: Session, data: dict[str, Any], actor: str) -> Camera:
+    """A new camera placed on its DEM."""
+    _check_heights(data.get("height_m"), data.get("mast_height_m"))
+    ground = ground_height(session, data["dem_id"], data["latitude"], data["longitude"])
+    cam = Camera(**{k: data.get(k) for k in CAMERA_FIELDS}, ground_height_m=ground)
+    cam.mines = _mines(session, data.get("mine_ids") or [])
+    session.add(cam)
+    session.flush()
+    audit.record(
+        session,
+        actor,
+        "camera.create",
+        "camera",
+        cam.id,
+        {"name": cam.name, "dem_id": cam.dem_id, "mine_ids": cam.mine_ids},
+    )
+    return cam
+
+
+def get_camera(session: Session, camera_id: int) -> Camera:
+    """One camera or NotFoundError."""
+    cam = session.get(Camera, camera_id)
+    if cam is None:
+        raise NotFoundError(f"no camera {camera_id}")
+    return cam
+
+
+def update_camera(session: Session, camera_id: int, data: dict[str, Any], actor: str) -> Camera:
+    """Change the given fields; the position is re-checked against the DEM."""
+    cam = get_camera(session, camera_id)
+    changes = {k: data[k] for k in CAMERA_FIELDS if k in data and data[k] != getattr(cam, k)}
+    if "height_m" in data and data["height_m"] is not None and "mast_height_m" not in data:
+        data["mast_height_m"] = None
+    if "mast_height_m" in data and data["mast_height_m"] is not None and "height_m" not in data:
+        data["height_m"] = None
+    nullable = ("height_m", "mast_height_m")
+    merged = {
+        k: data[k] if k in data and (data[k] is not None or k in nullable) else getattr(cam, k)
+        for k in CAMERA_FIELDS
+    }
+    _check_heights(merged["height_m"], merged["mast_height_m"])
+    ground = ground_height(session, merged["dem_id"], merged["latitude"], merged["longitude"])
+    for k, v in merged.items():
+        setattr(cam, k, v)
+    cam.ground_height_m = ground
+    if data.get("mine_ids") is not None:
+        cam.mines = _mines(session, data["mine_ids"])
+        changes["mine_ids"] = cam.mine_ids
+    audit.record(session, actor, "camera.update", "camera", cam.id, changes)
+    return cam
+
+
+def delete_camera(session: Session, camera_id: int, actor: str) -> None:
+    """Delete a camera."""
+    cam = get_camera(session, camera_id)
+    session.delete(cam)
+    audit.record(session, actor, "camera.delete", "camera", camera_id, {"name": cam.name})
+
+
+def list_cameras(
+    session: Session, cursor: str | None, limit: int
+) -> tuple[list[Camera], str | None]:
+    """One page of cameras."""
+    return paginate(session, select(Camera), Camera.id, cursor, limit)

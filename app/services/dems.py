@@ -1,0 +1,103 @@
+"""DEM use cases: import a GeoTIFF, describe it, render its hillshade, delete it."""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.db import audit
+from app.db.models import Camera, Dem
+from app.db.pagination import paginate
+from app.errors import ConflictError, InvalidError, NotFoundError
+from app.geo.crs import crs_label
+from app.geo.dem import describe, prepare_dem
+from app.geo.errors import GeoError
+from app.geo.hillshade import hillshade_png
+from app.services import dem_cache
+
+_png_lock = threading.Lock()
+_pngs: OrderedDict[tuple[int, str], tuple[bytes, list[float]]] = OrderedDict()
+
+
+def create_dem(
+    session: Session,
+    name: str,
+    data: bytes,
+    filename: str | None,
+    nodata: float | None,
+    actor: str,
+) -> Dem:
+    """Store an uploaded GeoTIFF as a metric DEM."""
+    if not name.strip():
+        raise InvalidError("name must not be empty", ["body", "name"])
+    try:
+        prep = prepare_dem(data, nodata)
+    except GeoError as exc:
+        raise InvalidError(exc.message, ["body", exc.field or "file"]) from exc
+    facts = describe(prep.grid)
+    crs = prep.grid.crs
+    dem = Dem(
+        name=name.strip(),
+        source_filename=(filename or "")[:255] or None,
+        source_crs=prep.source_crs,
+        crs_wkt=crs.to_wkt(),
+        crs_name=crs_label(crs),
+        epsg=crs.to_epsg(),
+        resampled=prep.resampled,
+        sha256=prep.sha256,
+        data=prep.blob,
+        **facts,
+    )
+    session.add(dem)
+    session.flush()
+    audit.record(
+        session,
+        actor,
+        "dem.create",
+        "dem",
+        dem.id,
+        {"name": dem.name, "crs": dem.crs_name, "size": [dem.width, dem.height]},
+    )
+    return dem
+
+
+def get_dem(session: Session, dem_id: int) -> Dem:
+    """A DEM's row (without its blob)."""
+    dem = session.get(Dem, dem_id)
+    if dem is None:
+        raise NotFoundError(f"no DEM {dem_id}")
+    return dem
+
+
+def delete_dem(session: Session, dem_id: int, actor: str) -> None:
+    """Delete a DEM no camera uses."""
+    dem = get_dem(session, dem_id)
+    users = session.scalars(select(Camera.id).where(Camera.dem_id == dem_id)).all()
+    if users:
+        raise ConflictError(f"DEM {dem_id} is used by cameras {list(users)}")
+    session.delete(dem)
+    audit.record(session, actor, "dem.delete", "dem", dem_id, {"name": dem.name})
+    dem_cache.forget(dem_id)
+
+
+def hillshade(session: Session, dem_id: int) -> tuple[bytes, list[float]]:
+    """The shaded-relief PNG of a DEM and its WGS84 bounds, cached per process."""
+    dem = get_dem(session, dem_id)
+    key = (dem_id, dem.sha256)
+    with _png_lock:
+        if key in _pngs:
+            return _pngs[key]
+    result = hillshade_png(dem_cache.get_grid(session, dem_id))
+    with _png_lock:
+        _pngs[key] = result
+        while len(_pngs) > 16:
+            _pngs.popitem(last=False)
+    return result
+
+
+def list_dems(session: Session, cursor: str | None, limit: int) -> tuple[list[Dem], str | None]:
+    """One page of DEMs."""
+    return paginate(session, select(Dem), Dem.id, cursor, limit)
