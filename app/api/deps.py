@@ -25,12 +25,15 @@ def get_settings(request: Request) -> Settings:
 
 
 def get_db(request: Request) -> Iterator[Session]:
-    """One session per request; handlers commit their change, the rest is rolled back."""
+    """One session per request: the unit of work commits once when the handler succeeds.
+
+    Write handlers commit explicitly before answering so that a failed commit is an error
+    response; this final commit keeps bookkeeping such as an API key's last_used_at.
+    """
     session: Session = request.app.state.session_factory()
     try:
         yield session
-        if session.dirty or session.new:
-            session.commit()  # bookkeeping such as an API key's last_used_at
+        session.commit()
     except Exception:
         session.rollback()
         raise

@@ -57,6 +57,8 @@ def is_metric_projected(crs: CRS) -> bool:
 
 def _tm_parameters(crs: CRS) -> tuple[float, float] | None:
     """(false easting, central meridian) of a Transverse Mercator CRS, else None."""
+    if crs.is_bound and crs.source_crs is not None:
+        crs = crs.source_crs
     op = crs.coordinate_operation
     if op is None or "transverse mercator" not in (op.method_name or "").lower():
         return None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from affine import Affine
 from pyproj import CRS
 from rasterio.enums import Resampling
 from rasterio.warp import calculate_default_transform, reproject, transform_bounds
@@ -46,7 +47,7 @@ def hillshade_png(grid: DemGrid, max_px: int = 2048) -> tuple[bytes, list[float]
     scale = max(1.0, max(dw, dh) / max_px)
     if scale > 1.0:
         dw, dh = int(dw / scale), int(dh / scale)
-        dst_t = dst_t * dst_t.scale(scale, scale)
+        dst_t = dst_t @ Affine.scale(scale, scale)
     s = shade(grid)
     h = grid.heights.astype(np.float64)
     bands = np.stack([s, h])
