@@ -164,9 +164,10 @@ def import_mines(
             raise InvalidError(f"licence_no {r['licence_no']!r} appears twice", r["_loc"])
         seen.add(r["licence_no"])
     existing = dict(
-        session.execute(select(Mine.licence_no, Mine.id).where(Mine.licence_no.in_(seen)))
-        .tuples()
-        .all()
+        (licence, mine_id)
+        for licence, mine_id in session.execute(
+            select(Mine.licence_no, Mine.id).where(Mine.licence_no.in_(seen))
+        )
     )
     if existing and on_conflict == "error":
         raise ConflictError(f"licences already stored: {sorted(existing)}; use on_conflict=update")
