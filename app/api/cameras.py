@@ -30,6 +30,7 @@ class CameraIn(In):
     image_height: int = Field(ge=16, le=20000)
     dem_id: DbId
     mine_ids: list[DbId] = Field(default_factory=list, max_length=1000)
+    max_range_m: float = Field(default=20000.0, ge=100, le=100000)
 
 
 class CameraPatch(In):
@@ -44,6 +45,7 @@ class CameraPatch(In):
     image_height: int | None = Field(default=None, ge=16, le=20000)
     dem_id: DbId | None = None
     mine_ids: list[DbId] | None = Field(default=None, max_length=1000)
+    max_range_m: float | None = Field(default=None, ge=100, le=100000)
 
 
 class CameraOut(Out):
@@ -61,6 +63,7 @@ class CameraOut(Out):
     image_height: int
     dem_id: int
     mine_ids: list[int]
+    max_range_m: float
     created_at: datetime
     updated_at: datetime
 

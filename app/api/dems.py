@@ -36,6 +36,7 @@ class DemOut(Out):
     min_height_m: float
     max_height_m: float
     nodata_fraction: float
+    height_sigma_m: float
     sha256: str
     created_at: datetime
 
@@ -54,12 +55,13 @@ def upload_dem(
     file: Annotated[UploadFile, File(description="a single-band GeoTIFF of heights")],
     name: Annotated[str, Form(min_length=1, max_length=200)],
     nodata: Annotated[float | None, Form(description="height value meaning no data")] = None,
+    height_sigma_m: Annotated[float, Form(gt=0, le=1000, description="1-sigma height error")] = 5.0,
 ) -> DemOut:
     """Store a GeoTIFF DEM; one in degrees is resampled to the UTM zone of its centre."""
     if nodata is not None and not math.isfinite(nodata):
         raise InvalidError("nodata must be a finite number", ["body", "nodata"])
     data = file.file.read()
-    dem = dem_service.create_dem(db, name, data, file.filename, nodata, who.actor)
+    dem = dem_service.create_dem(db, name, data, file.filename, nodata, who.actor, height_sigma_m)
     db.commit()
     return _out(dem)
 

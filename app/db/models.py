@@ -17,6 +17,7 @@ from sqlalchemy import (
     String,
     Table,
     Text,
+    UniqueConstraint,
 )
 from sqlalchemy.orm import Mapped, mapped_column, relationship
 
@@ -115,6 +116,7 @@ class Dem(Base):
     max_height_m: Mapped[float] = mapped_column(Float)
     nodata_fraction: Mapped[float] = mapped_column(Float)
     resampled: Mapped[bool] = mapped_column(default=False)
+    height_sigma_m: Mapped[float] = mapped_column(Float, default=5.0, server_default="5.0")
     sha256: Mapped[str] = mapped_column(String(64))
     data: Mapped[bytes] = mapped_column(LargeBinary, deferred=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
@@ -177,6 +179,7 @@ class Camera(Base):
     image_width: Mapped[int] = mapped_column(Integer)
     image_height: Mapped[int] = mapped_column(Integer)
     dem_id: Mapped[int] = mapped_column(ForeignKey("dems.id", ondelete="RESTRICT"), index=True)
+    max_range_m: Mapped[float] = mapped_column(Float, default=20000.0, server_default="20000.0")
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow, onupdate=utcnow)
 
@@ -193,3 +196,24 @@ class Camera(Base):
         if self.height_m is not None:
             return self.height_m
         return self.ground_height_m + (self.mast_height_m or 0.0)
+
+
+class CameraCalibration(Base):
+    """One calibration version of a camera; exactly one per camera is active."""
+
+    __tablename__ = "camera_calibrations"
+    __table_args__ = (UniqueConstraint("camera_id", "version"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    camera_id: Mapped[int] = mapped_column(ForeignKey("cameras.id", ondelete="CASCADE"), index=True)
+    version: Mapped[int] = mapped_column(Integer)
+    intrinsics: Mapped[dict[str, Any]] = mapped_column(JSON)
+    mount: Mapped[dict[str, Any]] = mapped_column(JSON)
+    refraction_k: Mapped[float] = mapped_column(Float, default=0.13)
+    pixel_sigma_px: Mapped[float] = mapped_column(Float, default=1.0)
+    calibration_sigma_deg: Mapped[float] = mapped_column(Float, default=0.05)
+    method: Mapped[str] = mapped_column(String(32), default="manual")
+    provenance: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    is_active: Mapped[bool] = mapped_column(default=False)
+    created_by: Mapped[str] = mapped_column(String(160))
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)

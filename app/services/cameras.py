@@ -67,7 +67,9 @@ def create_camera(session: Session, data: dict[str, Any], actor: str) -> Camera:
     """A new camera placed on its DEM."""
     _check_heights(data.get("height_m"), data.get("mast_height_m"))
     ground = ground_height(session, data["dem_id"], data["latitude"], data["longitude"])
-    cam = Camera(**{k: data.get(k) for k in CAMERA_FIELDS}, ground_height_m=ground)
+    cam = Camera(
+        **{k: data[k] for k in CAMERA_FIELDS if data.get(k) is not None}, ground_height_m=ground
+    )
     cam.mines = _mines(session, data.get("mine_ids") or [])
     session.add(cam)
     session.flush()

@@ -1,0 +1,198 @@
+"""PTZ camera model: intrinsics by zoom, mount and PTZ rotation, pixels <-> rays (OpenCV).
+
+Frames. World is east-north-up (ENU) at the camera. Camera axes follow OpenCV: x right,
+y down, z forward. `R` maps world vectors to camera vectors (its rows are the camera axes
+expressed in ENU).
+
+Rotation chain, world -> camera:  R = R_roll · R_ptz(θ, φ) · R_mount
+
+- R_mount: the pan axis leans from the vertical by τ = mount_tilt_deg towards the azimuth
+  α = mount_tilt_azimuth_deg. The head frame is ENU rotated about k = up × a (a = the
+  horizontal unit vector at azimuth α) by +τ, which carries "up" towards a. A world vector
+  in head coordinates is R_tilt(k, τ)ᵀ · v, so R_mount = R_tilt(k, τ)ᵀ. τ = 0: identity.
+- R_ptz: in the head frame, θ = azimuth_offset_deg + pan_sign·pan (clockwise from north)
+  and φ = tilt_offset_deg + tilt_sign·tilt (above the horizontal) give, per DESIGN.md §4,
+  z = (sin θ cos φ, cos θ cos φ, sin φ), x = (cos θ, −sin θ, 0), y = z × x; rows x, y, z.
+- R_roll: a rotation of the image about the optical axis by ρ = roll_deg. Positive ρ turns
+  the camera's x axis towards its y axis (clockwise as seen from behind the camera), so the
+  scene appears turned counter-clockwise in the picture:
+  x' = cos ρ·x + sin ρ·y,  y' = −sin ρ·x + cos ρ·y,  z' = z.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from app.geo.errors import GeoError
+
+_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-14)
+
+
+@dataclass(frozen=True)
+class ZoomStop:
+    """Intrinsics measured at one zoom value."""
+
+    zoom: float
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    dist: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Zoom-dependent intrinsics: a table of stops, or the linear model fx = zoom·fx1."""
+
+    model: str  # "linear_zoom" or "zoom_table"
+    stops: tuple[ZoomStop, ...]
+
+    @staticmethod
+    def linear(
+        fx1: float, fy1: float, cx: float, cy: float, dist: tuple[float, ...] = (0, 0, 0, 0, 0)
+    ) -> Intrinsics:
+        """The source paper's f = z·f1 model (one stop at zoom 1)."""
+        d = tuple(float(v) for v in dist) + (0.0,) * (5 - len(dist))
+        return Intrinsics("linear_zoom", (ZoomStop(1.0, fx1, fy1, cx, cy, d[:5]),))  # type: ignore[arg-type]
+
+    def zoom_range(self) -> tuple[float, float]:
+        """Zooms this model may be asked for."""
+        if self.model == "linear_zoom":
+            return (1e-3, 1e4)
+        return (self.stops[0].zoom, self.stops[-1].zoom)
+
+    def at(self, zoom: float) -> tuple[np.ndarray, np.ndarray]:
+        """(K, dist) at a zoom: fx, fy interpolated in log space, the rest linearly."""
+        lo, hi = self.zoom_range()
+        if not (math.isfinite(zoom) and lo - 1e-9 <= zoom <= hi + 1e-9):
+            raise GeoError(f"zoom {zoom} is outside the calibrated range [{lo}, {hi}]", "ptz.zoom")
+        if self.model == "linear_zoom":
+            s = self.stops[0]
+            fx, fy, cx, cy, dist = zoom * s.fx, zoom * s.fy, s.cx, s.cy, np.array(s.dist, float)
+        else:
+            zs = np.array([s.zoom for s in self.stops])
+            i = int(np.clip(np.searchsorted(zs, zoom) - 1, 0, len(zs) - 2)) if len(zs) > 1 else 0
+            a, b = self.stops[i], self.stops[min(i + 1, len(zs) - 1)]
+            w = 0.0 if b.zoom == a.zoom else (zoom - a.zoom) / (b.zoom - a.zoom)
+            fx = math.exp((1 - w) * math.log(a.fx) + w * math.log(b.fx))
+            fy = math.exp((1 - w) * math.log(a.fy) + w * math.log(b.fy))
+            cx, cy = (1 - w) * a.cx + w * b.cx, (1 - w) * a.cy + w * b.cy
+            dist = (1 - w) * np.array(a.dist, float) + w * np.array(b.dist, float)
+        k = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+        return k, dist
+
+
+@dataclass(frozen=True)
+class Mount:
+    """How PTZ readings become angles (DESIGN.md §4)."""
+
+    azimuth_offset_deg: float = 0.0
+    pan_sign: float = 1.0
+    tilt_offset_deg: float = 0.0
+    tilt_sign: float = 1.0
+    roll_deg: float = 0.0
+    mount_tilt_deg: float = 0.0
+    mount_tilt_azimuth_deg: float = 0.0
+
+    def angles(self, pan: float, tilt: float) -> tuple[float, float]:
+        """(azimuth θ, elevation φ) in degrees for a PTZ reading."""
+        return (
+            self.azimuth_offset_deg + self.pan_sign * pan,
+            self.tilt_offset_deg + self.tilt_sign * tilt,
+        )
+
+
+def _axis_angle(k: np.ndarray, angle: float) -> np.ndarray:
+    """Rodrigues rotation matrix about unit axis k by `angle` radians."""
+    kx, ky, kz = k
+    kmat = np.array([[0, -kz, ky], [kz, 0, -kx], [-ky, kx, 0]])
+    return np.eye(3) + math.sin(angle) * kmat + (1 - math.cos(angle)) * kmat @ kmat
+
+
+def rotation(mount: Mount, pan: float, tilt: float) -> np.ndarray:
+    """World (ENU) -> camera rotation for a PTZ reading; see the module docstring."""
+    th, ph = (math.radians(a) for a in mount.angles(pan, tilt))
+    z = np.array([math.sin(th) * math.cos(ph), math.cos(th) * math.cos(ph), math.sin(ph)])
+    x = np.array([math.cos(th), -math.sin(th), 0.0])
+    y = np.cross(z, x)
+    r = np.vstack([x, y, z])
+    rho = math.radians(mount.roll_deg)
+    if rho:
+        c, s = math.cos(rho), math.sin(rho)
+        r = np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]]) @ r
+    tau = math.radians(mount.mount_tilt_deg)
+    if tau:
+        al = math.radians(mount.mount_tilt_azimuth_deg)
+        a = np.array([math.sin(al), math.cos(al), 0.0])
+        k = np.cross([0.0, 0.0, 1.0], a)
+        r = r @ _axis_angle(k, tau).T
+    return r
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """A calibrated camera at one PTZ state: K, distortion, R, image size."""
+
+    k: np.ndarray
+    dist: np.ndarray
+    r: np.ndarray
+    width: int
+    height: int
+    extra: dict[str, float] = field(default_factory=dict)
+
+    @staticmethod
+    def at_ptz(
+        intr: Intrinsics,
+        mount: Mount,
+        pan: float,
+        tilt: float,
+        zoom: float,
+        width: int,
+        height: int,
+    ) -> CameraModel:
+        """The model at a PTZ state."""
+        for name, v in (("pan", pan), ("tilt", tilt), ("zoom", zoom)):
+            if not math.isfinite(v):
+                raise GeoError(f"{name} must be a finite number", f"ptz.{name}")
+        _, el = mount.angles(pan, tilt)
+        if not -90.0 <= el <= 90.0:
+            raise GeoError(f"tilt {tilt} gives elevation {el:.3f}°, outside [-90, 90]", "ptz.tilt")
+        if zoom <= 0:
+            raise GeoError("zoom must be positive", "ptz.zoom")
+        k, dist = intr.at(zoom)
+        return CameraModel(k, dist, rotation(mount, pan, tilt), width, height)
+
+    def pixels_to_rays(self, uv: np.ndarray) -> np.ndarray:
+        """Unit ray directions in ENU for (n, 2) pixels (distortion removed with OpenCV)."""
+        pts = np.asarray(uv, np.float64).reshape(-1, 1, 2)
+        if np.any(self.dist):
+            norm = cv2.undistortPoints(
+                pts, self.k, self.dist, None, None, None, _UNDISTORT_CRITERIA
+            ).reshape(-1, 2)
+        else:
+            norm = (pts.reshape(-1, 2) - self.k[:2, 2]) / np.diag(self.k)[:2]
+        cam = np.column_stack([norm, np.ones(len(norm))])
+        world = cam @ self.r  # = (Rᵀ · cam_i) for each row
+        return world / np.linalg.norm(world, axis=1, keepdims=True)
+
+    def project_enu(self, enu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (n, 2) of ENU points and their depth along the optical axis."""
+        cam = np.asarray(enu, float) @ self.r.T
+        depth = cam[:, 2]
+        uv = np.full((len(cam), 2), np.nan)
+        front = depth > 1e-9
+        if front.any():
+            pts, _ = cv2.projectPoints(
+                cam[front].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.k, self.dist
+            )
+            uv[front] = pts.reshape(-1, 2)
+        return uv, depth
+
+    def in_frame(self, uv: np.ndarray) -> np.ndarray:
+        """True for pixels inside the image (pixel centres 0..W-1, edges at ±0.5)."""
+        u, v = uv[:, 0], uv[:, 1]
+        return (u >= -0.5) & (u <= self.width - 0.5) & (v >= -0.5) & (v <= self.height - 0.5)

@@ -1,0 +1,206 @@
+"""Locate, project, footprint and overlay for a stored camera at a PTZ state."""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.db.models import Camera, CameraCalibration, Dem, RestrictedZone
+from app.errors import ConflictError, InvalidError, loc_of
+from app.geo.camera import CameraModel
+from app.geo.errors import GeoError
+from app.geo.local import LocalFrame
+from app.geo.overlay import footprint, polygon_overlay
+from app.geo.raycast import Terrain
+from app.geo.spatial import Sigmas, Site, check_pixels, locate, project
+from app.services import dem_cache
+from app.services.calibrations import active_calibration, to_models
+from app.services.cameras import get_camera
+
+_lock = threading.Lock()
+_terrains: OrderedDict[str, Terrain] = OrderedDict()
+_sites: OrderedDict[tuple[Any, ...], Site] = OrderedDict()
+
+
+@dataclass(frozen=True)
+class View:
+    """A camera at a PTZ state, ready for geometry."""
+
+    camera: Camera
+    calibration: CameraCalibration
+    site: Site
+    model: CameraModel
+    sigmas: Sigmas
+
+
+def _terrain(session: Session, dem: Dem) -> Terrain:
+    """The cast-ready terrain of a DEM, built once per process and content hash."""
+    with _lock:
+        if dem.sha256 in _terrains:
+            return _terrains[dem.sha256]
+    terr = Terrain.from_grid(dem_cache.get_grid(session, dem.id))
+    with _lock:
+        _terrains[dem.sha256] = terr
+        while len(_terrains) > 8:
+            _terrains.popitem(last=False)
+    return terr
+
+
+def _site(session: Session, cam: Camera, cal: CameraCalibration) -> Site:
+    """The PTZ-independent part, cached by everything it depends on."""
+    dem = session.get(Dem, cam.dem_id)
+    assert dem is not None
+    key = (
+        cam.id,
+        cam.latitude,
+        cam.longitude,
+        cam.effective_height_m,
+        cam.max_range_m,
+        dem.sha256,
+        cal.refraction_k,
+    )
+    with _lock:
+        if key in _sites:
+            return _sites[key]
+    grid = dem_cache.get_grid(session, dem.id)
+    site = Site(
+        _terrain(session, dem),
+        LocalFrame.build(grid, cam.latitude, cam.longitude, cam.max_range_m),
+        cam.effective_height_m,
+        cal.refraction_k,
+        max_range_m=cam.max_range_m,
+    )
+    with _lock:
+        _sites[key] = site
+        while len(_sites) > 64:
+            _sites.popitem(last=False)
+    return site
+
+
+def _geo(exc: GeoError) -> InvalidError:
+    """A GeoError as a 422 naming its field."""
+    return InvalidError(exc.message, ["body", *loc_of(exc.field)])
+
+
+def view(session: Session, camera_id: int, pan: float, tilt: float, zoom: float) -> View:
+    """A camera with its active calibration at a PTZ state (409 when uncalibrated)."""
+    cam = get_camera(session, camera_id)
+    cal = active_calibration(session, camera_id)
+    if cal is None:
+        raise ConflictError(
+            f"camera {camera_id} has no calibration; POST one to "
+            f"/api/v1/cameras/{camera_id}/calibrations first"
+        )
+    intr, mount = to_models(cal)
+    try:
+        model = CameraModel.at_ptz(intr, mount, pan, tilt, zoom, cam.image_width, cam.image_height)
+    except GeoError as exc:
+        raise _geo(exc) from exc
+    dem = session.get(Dem, cam.dem_id)
+    sig = Sigmas(cal.pixel_sigma_px, cal.calibration_sigma_deg, dem.height_sigma_m if dem else 5.0)
+    return View(cam, cal, _site(session, cam, cal), model, sig)
+
+
+def _num(v: float) -> float | None:
+    """JSON-safe float."""
+    return None if not np.isfinite(v) else float(v)
+
+
+def locate_points(v: View, points: list[list[float]]) -> list[dict[str, Any]]:
+    """Ground position of each pixel."""
+    try:
+        uv = check_pixels(v.model, np.asarray(points, float))
+    except GeoError as exc:
+        raise _geo(exc) from exc
+    loc = locate(v.site, v.model, uv, v.sigmas)
+    out = []
+    for i, st in enumerate(loc.status):
+        ok = st == "located"
+        ell = loc.ellipse[i]
+        out.append(
+            {
+                "status": st,
+                "latitude": _num(loc.lat[i]),
+                "longitude": _num(loc.lon[i]),
+                "height_m": _num(loc.height[i]),
+                "range_m": _num(loc.range_m[i]),
+                "distance_m": _num(loc.distance_m[i]),
+                "incidence_deg": _num(loc.incidence_deg[i]),
+                "grazing": bool(loc.grazing[i]) if ok else None,
+                "uncertainty": {
+                    "semi_major_m": _num(ell[0]),
+                    "semi_minor_m": _num(ell[1]),
+                    "azimuth_deg": _num(ell[2]),
+                }
+                if ok and np.isfinite(ell).all()
+                else None,
+            }
+        )
+    return out
+
+
+def project_points(v: View, points: list[list[float]]) -> list[dict[str, Any]]:
+    """Pixel of each [lon, lat, height?] point."""
+    lon = np.array([p[0] for p in points], float)
+    lat = np.array([p[1] for p in points], float)
+    h = np.array([p[2] if len(p) > 2 and p[2] is not None else np.nan for p in points], float)
+    pr = project(v.site, v.model, lon, lat, h)
+    return [
+        {
+            "u": _num(pr.uv[i, 0]),
+            "v": _num(pr.uv[i, 1]),
+            "in_frame": bool(pr.in_frame[i]),
+            "visible": bool(pr.visible[i]),
+            "depth_m": _num(pr.depth[i]),
+            "height_m": _num(pr.height[i]),
+        }
+        for i in range(len(points))
+    ]
+
+
+def footprint_geojson(v: View) -> dict[str, Any]:
+    """The ground seen by the frame as a GeoJSON Feature."""
+    poly = footprint(v.site, v.model)
+    props = poly.pop("properties", {})
+    return {"type": "Feature", "geometry": poly, "properties": {"camera_id": v.camera.id, **props}}
+
+
+def _rings(geojson: dict[str, Any]) -> list[np.ndarray]:
+    """Every ring of a stored Polygon/MultiPolygon."""
+    polys = [geojson["coordinates"]] if geojson["type"] == "Polygon" else geojson["coordinates"]
+    return [np.asarray(r, float) for p in polys for r in p]
+
+
+def overlay(session: Session, v: View) -> dict[str, Any]:
+    """Licensed areas of the camera's mines and all restricted zones as pixel polylines."""
+    items = []
+    for m in v.camera.mines:
+        items.append(
+            {
+                "kind": "licensed_area",
+                "id": m.id,
+                "name": m.name,
+                "polylines": polygon_overlay(v.site, v.model, _rings(m.licensed_area)),
+            }
+        )
+    for z in session.scalars(select(RestrictedZone)):
+        items.append(
+            {
+                "kind": "restricted_zone",
+                "id": z.id,
+                "name": z.name,
+                "polylines": polygon_overlay(v.site, v.model, _rings(z.area)),
+            }
+        )
+    return {
+        "camera_id": v.camera.id,
+        "image_width": v.model.width,
+        "image_height": v.model.height,
+        "items": items,
+    }
