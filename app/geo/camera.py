@@ -66,7 +66,7 @@ class Intrinsics:
         return (self.stops[0].zoom, self.stops[-1].zoom)
 
     def at(self, zoom: float) -> tuple[np.ndarray, np.ndarray]:
-        """(K, dist) at a zoom: fx, fy interpolated in log space, the rest linearly."""
+        """(K, dist) at a zoom: log fx, log fy linear in log zoom; the rest linear in zoom."""
         lo, hi = self.zoom_range()
         if not (math.isfinite(zoom) and lo - 1e-9 <= zoom <= hi + 1e-9):
             raise GeoError(f"zoom {zoom} is outside the calibrated range [{lo}, {hi}]", "ptz.zoom")
@@ -78,8 +78,10 @@ class Intrinsics:
             i = int(np.clip(np.searchsorted(zs, zoom) - 1, 0, len(zs) - 2)) if len(zs) > 1 else 0
             a, b = self.stops[i], self.stops[min(i + 1, len(zs) - 1)]
             w = 0.0 if b.zoom == a.zoom else (zoom - a.zoom) / (b.zoom - a.zoom)
-            fx = math.exp((1 - w) * math.log(a.fx) + w * math.log(b.fx))
-            fy = math.exp((1 - w) * math.log(a.fy) + w * math.log(b.fy))
+            # log f is linear in log zoom, so an optical zoom (f ∝ zoom) is reproduced exactly
+            wl = 0.0 if b.zoom == a.zoom else math.log(zoom / a.zoom) / math.log(b.zoom / a.zoom)
+            fx = math.exp((1 - wl) * math.log(a.fx) + wl * math.log(b.fx))
+            fy = math.exp((1 - wl) * math.log(a.fy) + wl * math.log(b.fy))
             cx, cy = (1 - w) * a.cx + w * b.cx, (1 - w) * a.cy + w * b.cy
             dist = (1 - w) * np.array(a.dist, float) + w * np.array(b.dist, float)
         k = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])

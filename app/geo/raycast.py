@@ -350,7 +350,7 @@ def cast_rays(
         np.ascontiguousarray(s),
         float(camera_h),
         curvature_coefficient(refraction_k),
-        float(min_range_m) * 0.0 + float(min_range_m),
+        float(min_range_m),
         dmax,
         seg,
         out,
