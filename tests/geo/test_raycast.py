@@ -87,7 +87,7 @@ def test_first_hit_not_a_farther_ridge() -> None:
     # two thin ridges 30 m high at 1000 m and 2000 m east; the first must be found
     fn = lambda x, y: (
         100.0 + 30.0 * (np.abs(x - x0 - 1000) < 15) + 60.0 * (np.abs(x - x0 - 2000) < 15)
-    )  # noqa: E731
+    )
     grid = synthetic_grid(LON, LAT, 8000, 10.0, fn)
     site = site_for(grid, LON, LAT, 140.0, k=1.0)
     el = -np.degrees(np.arctan((140 - 128) / 1000.0))  # grazes the first ridge top
@@ -202,7 +202,7 @@ def test_agrees_with_fine_reference_march_on_aletsch() -> None:
     # a fixed-step march can step over a thin nick the exact caster finds: check those finely
     suspects = np.nonzero(both)[0][diff > 0.5]
     if len(suspects):
-        st2, d2 = march_reference(site.terrain, site.frame, hc, d[suspects], step_cells=0.001)
+        _, d2 = march_reference(site.terrain, site.frame, hc, d[suspects], step_cells=0.001)
         assert np.abs(d2 - res.distance[suspects]).max() < 0.5
     assert (res.distance[both] <= dist[both] + 0.01).all()  # never a farther hit
 
