@@ -207,3 +207,54 @@ def march_numpy(
         d_prev[active] = d
         d += step
     return status, dist
+
+
+@numba.njit(cache=True)
+def _gap(
+    h: np.ndarray,
+    tc: np.ndarray,
+    tr: np.ndarray,
+    e0: float,
+    n0: float,
+    sp: float,
+    ue: np.ndarray,
+    un: np.ndarray,
+    s: np.ndarray,
+    hc: float,
+    cc: float,
+    d: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Terrain minus ray height at distance d of each ray."""
+    for k in range(ue.shape[0]):
+        ok, c, r = _lookup(tc, tr, e0, n0, sp, d[k] * ue[k], d[k] * un[k])
+        out[k] = (_surface(h, c, r) if ok else np.nan) - (hc + s[k] * d[k] + cc * d[k] * d[k])
+
+
+def surface_gap(
+    terrain: Terrain,
+    frame: LocalFrame,
+    camera_h: float,
+    dirs: np.ndarray,
+    distance: np.ndarray,
+    k: float = 0.13,
+) -> np.ndarray:
+    """Terrain minus ray height at a horizontal distance along each ray (0 on the surface)."""
+    ue, un, s = _split(np.asarray(dirs, float))
+    out = np.full(len(ue), np.nan)
+    _gap(
+        terrain.heights,
+        frame.tab_col,
+        frame.tab_row,
+        frame.e0,
+        frame.n0,
+        frame.spacing,
+        ue,
+        un,
+        s,
+        camera_h,
+        curvature_coefficient(k),
+        np.asarray(distance, float),
+        out,
+    )
+    return out

@@ -29,6 +29,7 @@ def create_dem(
     filename: str | None,
     nodata: float | None,
     actor: str,
+    height_sigma_m: float = 5.0,
 ) -> Dem:
     """Store an uploaded GeoTIFF as a metric DEM."""
     if not name.strip():
@@ -49,6 +50,7 @@ def create_dem(
         resampled=prep.resampled,
         sha256=prep.sha256,
         data=prep.blob,
+        height_sigma_m=height_sigma_m,
         **facts,
     )
     session.add(dem)

@@ -84,10 +84,11 @@ def test_first_hit_not_a_farther_ridge() -> None:
 
     crs = utm_crs_for(LON, LAT)
     x0, _ = transformer(WGS84, crs).transform(LON, LAT)
+
     # two thin ridges 30 m high at 1000 m and 2000 m east; the first must be found
-    fn = lambda x, y: (
-        100.0 + 30.0 * (np.abs(x - x0 - 1000) < 15) + 60.0 * (np.abs(x - x0 - 2000) < 15)
-    )
+    def fn(x, y):
+        return 100.0 + 30.0 * (np.abs(x - x0 - 1000) < 15) + 60.0 * (np.abs(x - x0 - 2000) < 15)
+
     grid = synthetic_grid(LON, LAT, 8000, 10.0, fn)
     site = site_for(grid, LON, LAT, 140.0, k=1.0)
     el = -np.degrees(np.arctan((140 - 128) / 1000.0))  # grazes the first ridge top
