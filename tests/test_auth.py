@@ -67,7 +67,8 @@ def test_scopes_are_enforced_on_every_endpoint(client: TestClient) -> None:
         r = client.request(method, path, headers=ingest)
         assert r.status_code == 403, (method, path, r.status_code)
         r = client.request(method, path, headers=read)
-        wants_admin = method != "GET" or path.startswith(
+        reads = method == "GET" or path.endswith(("/locate", "/project"))
+        wants_admin = not reads or path.startswith(
             ("/api/v1/users", "/api/v1/api-keys", "/api/v1/audit")
         )
         assert (r.status_code == 403) == wants_admin, (method, path, r.status_code)
