@@ -22,7 +22,7 @@ Rotation chain, world -> camera:  R = R_roll · R_ptz(θ, φ) · R_mount
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -144,7 +144,6 @@ class CameraModel:
     r: np.ndarray
     width: int
     height: int
-    extra: dict[str, float] = field(default_factory=dict)
 
     @staticmethod
     def at_ptz(

@@ -6,7 +6,6 @@ import hashlib
 from dataclasses import dataclass
 
 import numpy as np
-import rasterio
 from affine import Affine
 from pyproj import CRS
 from rasterio.enums import ColorInterp, Resampling
@@ -208,8 +207,3 @@ def describe(grid: DemGrid) -> dict[str, object]:
         "max_height_m": float(np.nanmax(h)),
         "nodata_fraction": float(1.0 - finite.mean()),
     }
-
-
-def rasterio_version() -> str:
-    """The rasterio/GDAL versions in use (for diagnostics)."""
-    return f"rasterio {rasterio.__version__}, GDAL {rasterio.__gdal_version__}"

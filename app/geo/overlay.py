@@ -9,7 +9,7 @@ import numpy as np
 from pyproj import Geod
 
 from app.geo.camera import CameraModel
-from app.geo.raycast import LOCATED, cast_rays
+from app.geo.raycast import LOCATED
 from app.geo.spatial import Site, project
 
 _GEOD = Geod(ellps="WGS84")
@@ -30,15 +30,7 @@ def footprint(site: Site, cam: CameraModel, per_edge: int = 24) -> dict[str, Any
     """GeoJSON polygon of the ground seen: border rays' hits, or max range where sky."""
     border = frame_border(cam, per_edge)
     dirs = cam.pixels_to_rays(border)
-    res = cast_rays(
-        site.terrain,
-        site.frame,
-        site.camera_h,
-        dirs,
-        site.refraction_k,
-        site.min_range_m,
-        site.max_range_m,
-    )
+    res = site.cast(dirs)
     ok = res.status == LOCATED
     dist = np.where(ok, res.distance, site.max_range_m)
     if not ok.any() and (res.rise > 0).all():

@@ -10,7 +10,7 @@ import numpy as np
 from app.geo.camera import CameraModel
 from app.geo.errors import GeoError
 from app.geo.local import LocalFrame, curvature_coefficient
-from app.geo.raycast import LOCATED, STATUS_NAMES, Terrain, cast_rays
+from app.geo.raycast import LOCATED, STATUS_NAMES, CastResult, Terrain, cast_rays
 
 
 @dataclass(frozen=True)
@@ -33,6 +33,13 @@ class Site:
     min_range_m: float = 2.0
     max_range_m: float = 20_000.0
     grazing_deg: float = 2.5
+
+    def cast(self, dirs: np.ndarray, max_range_m: float | np.ndarray | None = None) -> CastResult:
+        """Cast ENU unit directions from this camera (max range defaults to the site's)."""
+        rng = self.max_range_m if max_range_m is None else max_range_m
+        return cast_rays(
+            self.terrain, self.frame, self.camera_h, dirs, self.refraction_k, self.min_range_m, rng
+        )
 
 
 @dataclass(frozen=True)
@@ -68,17 +75,9 @@ def check_pixels(cam: CameraModel, uv: np.ndarray, field: str = "points") -> np.
     return arr
 
 
-def _cast(site: Site, cam: CameraModel, uv: np.ndarray):  # type: ignore[no-untyped-def]
+def _cast(site: Site, cam: CameraModel, uv: np.ndarray) -> CastResult:
     """Rays of pixels, cast on the terrain."""
-    return cast_rays(
-        site.terrain,
-        site.frame,
-        site.camera_h,
-        cam.pixels_to_rays(uv),
-        site.refraction_k,
-        site.min_range_m,
-        site.max_range_m,
-    )
+    return site.cast(cam.pixels_to_rays(uv))
 
 
 def _terrain_gradient(site: Site, res, ok: np.ndarray) -> np.ndarray:  # type: ignore[no-untyped-def]
@@ -236,14 +235,6 @@ def project(
     if test.any():
         dirs = enu[test] / np.linalg.norm(enu[test], axis=1, keepdims=True)
         tol = np.maximum(0.75 * site.terrain.cell_m, 0.002 * dist[test])
-        res = cast_rays(
-            site.terrain,
-            site.frame,
-            site.camera_h,
-            dirs,
-            site.refraction_k,
-            site.min_range_m,
-            dist[test] - tol,
-        )
+        res = site.cast(dirs, dist[test] - tol)
         visible[test] = res.status != LOCATED
     return Projected(uv, depth, inside, visible, h)
