@@ -22,7 +22,7 @@ Rotation chain, world -> camera:  R = R_roll · R_ptz(θ, φ) · R_mount
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -58,6 +58,12 @@ class Intrinsics:
         """The source paper's f = z·f1 model (one stop at zoom 1)."""
         d = tuple(float(v) for v in dist) + (0.0,) * (5 - len(dist))
         return Intrinsics("linear_zoom", (ZoomStop(1.0, fx1, fy1, cx, cy, d[:5]),))  # type: ignore[arg-type]
+
+    def scaled(self, factor: float) -> Intrinsics:
+        """The same model with every focal length multiplied by `factor`."""
+        return Intrinsics(
+            self.model, tuple(replace(s, fx=s.fx * factor, fy=s.fy * factor) for s in self.stops)
+        )
 
     def zoom_range(self) -> tuple[float, float]:
         """Zooms this model may be asked for."""
