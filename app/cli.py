@@ -1,4 +1,4 @@
-"""The `pitwatch` command line: serve, migrate, create-user, create-api-key."""
+"""The `pitwatch` command line: serve, migrate, users, API keys, intrinsics calibration."""
 
 from __future__ import annotations
 
@@ -87,6 +87,62 @@ def cmd_create_api_key(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_calibrate_intrinsics(args: argparse.Namespace) -> int:
+    """Zhang's method on image files, with a progress bar; writes a JSON result."""
+    import json
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from app.geo.calib_report import intrinsics_report
+    from app.geo.errors import GeoError
+    from app.geo.patterns import PatternSpec
+    from app.geo.zhang import ZhangFlags
+    from app.services.intrinsics_fit import Upload, parse_size, run
+
+    cols, rows = parse_size(args.size, "--size")
+    spec = PatternSpec(args.pattern, cols, rows, args.spacing_mm, args.marker_mm, args.dictionary)
+    flags = ZhangFlags(
+        args.fix_aspect_ratio, args.fix_principal_point, args.zero_tangent_dist, args.fix_k3
+    )
+    paths = [Path(p) for p in args.images]
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        print(f"error: no such file: {', '.join(missing)}", file=sys.stderr)
+        return 2
+    uploads = (Upload(p.name, p.read_bytes()) for p in paths)
+    with tqdm(total=len(paths), desc="finding the pattern", unit="image", file=sys.stderr) as bar:
+        try:
+            res = run(list(uploads), spec, flags, args.outlier_factor, lambda _: bar.update())
+        except GeoError as exc:
+            print(f"error: {exc.field}: {exc.message}", file=sys.stderr)
+            return 2
+    summary = res.summary()
+    stop = {
+        "zoom": args.zoom,
+        "fx": res.fx,
+        "fy": res.fy,
+        "cx": res.cx,
+        "cy": res.cy,
+        "dist": res.dist,
+    }
+    text = json.dumps({"result": summary, "stop": stop}, indent=2)
+    if args.out:
+        Path(args.out).write_text(text + "\n")
+    else:
+        print(text)
+    if args.report:
+        Path(args.report).write_bytes(intrinsics_report(res))
+    print(
+        f"{len(res.views)} views used, {len(res.rejected)} rejected; fx {res.fx:.2f} "
+        f"fy {res.fy:.2f} cx {res.cx:.2f} cy {res.cy:.2f}; RMS {res.rms_px:.3f} px",
+        file=sys.stderr,
+    )
+    for r in res.rejected:
+        print(f"  rejected {r['name']}: {r['reason']}", file=sys.stderr)
+    return 0
+
+
 def _redact(url: str) -> str:
     """A URL with any password hidden."""
     if "@" in url and "://" in url:
@@ -122,6 +178,33 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("name")
     k.add_argument("--scopes", required=True, help="comma-separated: ingest,read,operate,admin")
     k.set_defaults(func=cmd_create_api_key)
+    c = sub.add_parser(
+        "calibrate-intrinsics", help="Zhang's method on calibration images (writes JSON)"
+    )
+    c.add_argument("images", nargs="+", help="image files of the pattern")
+    c.add_argument(
+        "--pattern", required=True, choices=["chessboard", "circles", "acircles", "charuco"]
+    )
+    c.add_argument(
+        "--size", required=True, help="points per row x rows, e.g. 9x6 (ChArUco: squares)"
+    )
+    c.add_argument("--spacing-mm", type=float, required=True, help="square side or circle spacing")
+    c.add_argument("--marker-mm", type=float, help="ChArUco marker side")
+    c.add_argument("--dictionary", default="DICT_5X5_100", help="ChArUco ArUco dictionary")
+    c.add_argument("--zoom", type=float, default=1.0, help="the zoom the images were taken at")
+    c.add_argument("--fix-aspect-ratio", action="store_true")
+    c.add_argument("--fix-principal-point", action="store_true")
+    c.add_argument("--zero-tangent-dist", action="store_true")
+    c.add_argument("--fix-k3", action="store_true")
+    c.add_argument(
+        "--outlier-factor",
+        type=float,
+        default=3.0,
+        help="drop views whose error exceeds this times the median",
+    )
+    c.add_argument("--out", help="write the JSON result here (default: stdout)")
+    c.add_argument("--report", help="write the PNG report here")
+    c.set_defaults(func=cmd_calibrate_intrinsics)
     return p
 
 

@@ -11,7 +11,18 @@ from fastapi.responses import RedirectResponse
 from fastapi.staticfiles import StaticFiles
 
 from app import __version__
-from app.api import admin, auth, calibrations, cameras, dems, errors, mines, spatial, zones
+from app.api import (
+    admin,
+    auth,
+    calibration_fits,
+    calibrations,
+    cameras,
+    dems,
+    errors,
+    mines,
+    spatial,
+    zones,
+)
 from app.api.limits import BodyLimitMiddleware
 from app.config import Settings, get_settings
 from app.db.engine import make_engine, make_session_factory
@@ -47,7 +58,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
 
     api = APIRouter(prefix="/api/v1")
-    for module in (auth, admin, dems, mines, zones, cameras, calibrations, spatial):
+    for module in (
+        auth,
+        admin,
+        dems,
+        mines,
+        zones,
+        cameras,
+        calibrations,
+        calibration_fits,
+        spatial,
+    ):
         api.include_router(module.router)
 
     @api.get("/health", tags=["health"])

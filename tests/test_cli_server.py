@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import socket
@@ -15,7 +16,7 @@ import httpx
 import pytest
 import yaml
 
-from tests.conftest import ADMIN_KEY, ROOT
+from tests.conftest import ADMIN_KEY, ROOT, SHARED
 
 
 def _free_port() -> int:
@@ -135,3 +136,28 @@ def test_docker_compose_config_when_docker_exists() -> None:
         env={**os.environ, "POSTGRES_PASSWORD": "x"},
     )
     assert r.returncode == 0, r.stderr
+
+
+def test_cli_calibrate_intrinsics_writes_json_and_report(tmp_path: Path) -> None:
+    """`pitwatch calibrate-intrinsics` on real images: a JSON result, a PNG, a progress bar."""
+    images = sorted((SHARED / "calibration" / "circles-asym-4x11").glob("left*.jpg"))
+    out, rep = tmp_path / "result.json", tmp_path / "report.png"
+    args = ["--pattern", "acircles", "--size", "4x11", "--spacing-mm", "20", "--zoom", "2"]
+    r = _cli(
+        dict(os.environ),
+        "calibrate-intrinsics",
+        *map(str, images),
+        *args,
+        "--out",
+        str(out),
+        "--report",
+        str(rep),
+    )
+    assert r.returncode == 0, r.stderr
+    body = json.loads(out.read_text())
+    assert len(body["result"]["views"]) == 25 and body["stop"]["zoom"] == 2.0
+    assert abs(body["stop"]["fx"] - 527.5) / 527.5 < 0.01
+    assert rep.read_bytes()[:4] == b"\x89PNG"
+    assert "25/25" in r.stderr and "25 views used" in r.stderr
+    bad = _cli(dict(os.environ), "calibrate-intrinsics", str(tmp_path / "nope.jpg"), *args)
+    assert bad.returncode == 2 and "no such file" in bad.stderr

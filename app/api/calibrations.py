@@ -6,11 +6,14 @@ import itertools
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Path
+from fastapi import APIRouter, Path, Query
+from fastapi.responses import Response
 from pydantic import Field, model_validator
 
 from app.api.deps import DB, Admin, Reader
 from app.api.schemas import In, Out
+from app.errors import NotFoundError
+from app.services import calibration_compare
 from app.services import calibrations as cal_service
 
 router = APIRouter(prefix="/cameras/{camera_id}/calibrations", tags=["calibration"])
@@ -18,6 +21,12 @@ Id = Annotated[int, Path(ge=1, le=2**31 - 1)]
 Focal = Annotated[float, Field(gt=1.0, le=1e7)]
 Centre = Annotated[float, Field(ge=-1e5, le=1e5)]
 Dist = Annotated[list[Annotated[float, Field(ge=-1e3, le=1e3)]], Field(min_length=0, max_length=5)]
+
+
+def _strictly_increasing(zooms: list[float], what: str) -> None:
+    """Refuse a table whose zooms do not increase."""
+    if any(b <= a for a, b in itertools.pairwise(zooms)):
+        raise ValueError(f"{what} must have strictly increasing zoom")
 
 
 class LinearZoom(In):
@@ -50,10 +59,32 @@ class ZoomTable(In):
 
     @model_validator(mode="after")
     def _increasing(self) -> ZoomTable:
-        zooms = [s.zoom for s in self.stops]
-        if any(b <= a for a, b in itertools.pairwise(zooms)):
-            raise ValueError("stops must have strictly increasing zoom")
+        _strictly_increasing([s.zoom for s in self.stops], "stops")
         return self
+
+
+class FovEntry(In):
+    """A vendor's field of view at one zoom."""
+
+    zoom: float = Field(gt=0, le=1e4)
+    hfov_deg: float = Field(gt=0.01, lt=179)
+    vfov_deg: float | None = Field(default=None, gt=0.01, lt=179)
+
+
+class FovTable(In):
+    """A vendor's zoom -> field-of-view table; stored as a zoom table centred on the image."""
+
+    model: Literal["fov_table"]
+    entries: list[FovEntry] = Field(min_length=1, max_length=200)
+    dist: Dist = Field(default_factory=lambda: [0.0] * 5)
+
+    @model_validator(mode="after")
+    def _increasing(self) -> FovTable:
+        _strictly_increasing([e.zoom for e in self.entries], "entries")
+        return self
+
+
+IntrinsicsIn = Annotated[LinearZoom | ZoomTable | FovTable, Field(discriminator="model")]
 
 
 class MountIn(In):
@@ -71,7 +102,7 @@ class MountIn(In):
 class CalibrationIn(In):
     """A new calibration version."""
 
-    intrinsics: Annotated[LinearZoom | ZoomTable, Field(discriminator="model")]
+    intrinsics: IntrinsicsIn
     mount: MountIn = Field(default_factory=MountIn)
     refraction_k: float = Field(default=0.13, ge=-1.0, le=1.0)
     pixel_sigma_px: float = Field(default=1.0, gt=0, le=1000)
@@ -91,6 +122,7 @@ class CalibrationOut(Out):
     pixel_sigma_px: float
     calibration_sigma_deg: float
     method: str
+    position: dict[str, float] | None
     provenance: dict[str, Any]
     created_by: str
     created_at: datetime
@@ -116,10 +148,42 @@ def list_calibrations(camera_id: Id, db: DB, _: Reader) -> dict[str, Any]:
     return {"items": cal_service.list_calibrations(db, camera_id)}
 
 
+Version = Annotated[int, Path(ge=1, le=10**6)]
+
+
+@router.get("/compare")
+def compare(
+    camera_id: Id,
+    db: DB,
+    _: Reader,
+    a: Annotated[int, Query(ge=1, le=10**6, description="first version")],
+    b: Annotated[int, Query(ge=1, le=10**6, description="second version")],
+    pan: Annotated[float, Query(ge=-3600, le=3600)] = 0.0,
+    tilt: Annotated[float, Query(ge=-360, le=360)] = 0.0,
+    zoom: Annotated[float | None, Query(gt=0, le=1e4)] = None,
+) -> dict[str, Any]:
+    """What differs between two versions and how far it moves ground points at a PTZ state."""
+    calibration_compare.check_versions(a, b)
+    return calibration_compare.compare(db, camera_id, a, b, pan, tilt, zoom)
+
+
+@router.get("/{version}", response_model=CalibrationOut)
+def get_version(camera_id: Id, version: Version, db: DB, _: Reader) -> Any:
+    """One version with its provenance."""
+    return cal_service.get_version(db, camera_id, version)
+
+
+@router.get("/{version}/report.png", response_class=Response)
+def report(camera_id: Id, version: Version, db: DB, _: Reader) -> Response:
+    """The PNG report of a fitted version (404 for versions entered by hand)."""
+    cal = cal_service.get_version(db, camera_id, version)
+    if cal.report_png is None:
+        raise NotFoundError(f"version {version} was entered by hand and has no report")
+    return Response(cal.report_png, media_type="image/png")
+
+
 @router.post("/{version}/activate", response_model=CalibrationOut)
-def activate(
-    camera_id: Id, version: Annotated[int, Path(ge=1, le=10**6)], db: DB, who: Admin
-) -> Any:
+def activate(camera_id: Id, version: Version, db: DB, who: Admin) -> Any:
     """Make this version the active one again."""
     cal = cal_service.activate(db, camera_id, version, who.actor)
     db.commit()

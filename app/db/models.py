@@ -213,6 +213,9 @@ class CameraCalibration(Base):
     pixel_sigma_px: Mapped[float] = mapped_column(Float, default=1.0)
     calibration_sigma_deg: Mapped[float] = mapped_column(Float, default=0.05)
     method: Mapped[str] = mapped_column(String(32), default="manual")
+    # a fitted camera position {latitude, longitude, height_m}; overrides the camera's own
+    position: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    report_png: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True, deferred=True)
     provenance: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     is_active: Mapped[bool] = mapped_column(default=False)
     created_by: Mapped[str] = mapped_column(String(160))

@@ -108,7 +108,7 @@ def find_pattern(image: np.ndarray, spec: PatternSpec) -> Found:
         spacing = _min_spacing(pts.reshape(-1, 2), size)
         win = int(np.clip(spacing * 0.4, 2, 11))
         pts = cv2.cornerSubPix(gray, pts, (win, win), (-1, -1), _SUBPIX)
-        return Found(pts.astype(np.float32), obj)
+        return Found(pts.reshape(-1, 1, 2).astype(np.float32), obj)
     flags = cv2.CALIB_CB_ASYMMETRIC_GRID if spec.kind == "acircles" else cv2.CALIB_CB_SYMMETRIC_GRID
     # blob centres are sub-pixel (moments of the thresholded blobs)
     ok, pts = cv2.findCirclesGrid(gray, size, flags=flags)
@@ -116,7 +116,7 @@ def find_pattern(image: np.ndarray, spec: PatternSpec) -> Found:
         ok, pts = cv2.findCirclesGrid(255 - gray, size, flags=flags)
     if not ok:
         return Found(None, None, f"no {size[0]}x{size[1]} {spec.kind} grid found")
-    return Found(pts.astype(np.float32), obj)
+    return Found(pts.reshape(-1, 1, 2).astype(np.float32), obj)
 
 
 def _min_spacing(pts: np.ndarray, size: tuple[int, int]) -> float:

@@ -112,8 +112,11 @@ def calibrate(
     rejected = [{"name": n, "reason": f.reason} for n, f in views if f.image_points is None]
     used = [(n, f) for n, f in views if f.image_points is not None]
     if len(used) < MIN_VIEWS:
+        why = "; ".join(f"{r['name']}: {r['reason']}" for r in rejected[:5])
+        more = f" (and {len(rejected) - 5} more)" if len(rejected) > 5 else ""
         raise GeoError(
-            f"the pattern was found in {len(used)} image(s); at least {MIN_VIEWS} are needed",
+            f"the pattern was found in {len(used)} image(s); at least {MIN_VIEWS} are needed. "
+            f"{why}{more}".strip(),
             "files",
         )
     while True:

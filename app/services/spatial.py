@@ -52,28 +52,30 @@ def _terrain(session: Session, dem: Dem) -> Terrain:
     return terr
 
 
-def _site(session: Session, cam: Camera, cal: CameraCalibration) -> Site:
+def camera_position(cam: Camera, cal: CameraCalibration | None) -> tuple[float, float, float]:
+    """(latitude, longitude, height_m): the calibration's fitted position, else the camera's."""
+    pos = cal.position if cal is not None else None
+    if pos:
+        return pos["latitude"], pos["longitude"], pos["height_m"]
+    return cam.latitude, cam.longitude, cam.effective_height_m
+
+
+def site_for(session: Session, cam: Camera, cal: CameraCalibration | None) -> Site:
     """The PTZ-independent part, cached by everything it depends on."""
     dem = session.get(Dem, cam.dem_id)
     assert dem is not None
-    key = (
-        cam.id,
-        cam.latitude,
-        cam.longitude,
-        cam.effective_height_m,
-        cam.max_range_m,
-        dem.sha256,
-        cal.refraction_k,
-    )
+    lat, lon, height = camera_position(cam, cal)
+    k = cal.refraction_k if cal is not None else 0.13
+    key = (cam.id, lat, lon, height, cam.max_range_m, dem.sha256, k)
     with _lock:
         if key in _sites:
             return _sites[key]
     grid = dem_cache.get_grid(session, dem.id)
     site = Site(
         _terrain(session, dem),
-        LocalFrame.build(grid, cam.latitude, cam.longitude, cam.max_range_m),
-        cam.effective_height_m,
-        cal.refraction_k,
+        LocalFrame.build(grid, lat, lon, cam.max_range_m),
+        height,
+        k,
         max_range_m=cam.max_range_m,
     )
     with _lock:
@@ -83,15 +85,22 @@ def _site(session: Session, cam: Camera, cal: CameraCalibration) -> Site:
     return site
 
 
-def _geo(exc: GeoError) -> InvalidError:
+def geo_error(exc: GeoError) -> InvalidError:
     """A GeoError as a 422 naming its field."""
     return InvalidError(exc.message, ["body", *loc_of(exc.field)])
 
 
-def view(session: Session, camera_id: int, pan: float, tilt: float, zoom: float) -> View:
-    """A camera with its active calibration at a PTZ state (409 when uncalibrated)."""
+def view(
+    session: Session,
+    camera_id: int,
+    pan: float,
+    tilt: float,
+    zoom: float,
+    cal: CameraCalibration | None = None,
+) -> View:
+    """A camera at a PTZ state with its active (or the given) calibration; 409 when none."""
     cam = get_camera(session, camera_id)
-    cal = active_calibration(session, camera_id)
+    cal = cal or active_calibration(session, camera_id)
     if cal is None:
         raise ConflictError(
             f"camera {camera_id} has no calibration; POST one to "
@@ -101,10 +110,10 @@ def view(session: Session, camera_id: int, pan: float, tilt: float, zoom: float)
     try:
         model = CameraModel.at_ptz(intr, mount, pan, tilt, zoom, cam.image_width, cam.image_height)
     except GeoError as exc:
-        raise _geo(exc) from exc
+        raise geo_error(exc) from exc
     dem = session.get(Dem, cam.dem_id)
     sig = Sigmas(cal.pixel_sigma_px, cal.calibration_sigma_deg, dem.height_sigma_m if dem else 5.0)
-    return View(cam, cal, _site(session, cam, cal), model, sig)
+    return View(cam, cal, site_for(session, cam, cal), model, sig)
 
 
 def _num(v: float) -> float | None:
@@ -117,7 +126,7 @@ def locate_points(v: View, points: list[list[float]]) -> list[dict[str, Any]]:
     try:
         uv = check_pixels(v.model, np.asarray(points, float))
     except GeoError as exc:
-        raise _geo(exc) from exc
+        raise geo_error(exc) from exc
     loc = locate(v.site, v.model, uv, v.sigmas)
     out = []
     for i, st in enumerate(loc.status):

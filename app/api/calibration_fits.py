@@ -1,0 +1,122 @@
+"""Fitted calibrations: intrinsics from pattern images, the mount from reference points."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, File, Form, Path, UploadFile
+from pydantic import Field
+
+from app.api.calibrations import CalibrationOut, IntrinsicsIn, MountIn
+from app.api.deps import DB, Admin
+from app.api.schemas import In, Out
+from app.geo.mount_fit import FREE_CHOICES
+from app.geo.patterns import PatternSpec
+from app.geo.zhang import ZhangFlags
+from app.services import intrinsics_fit, reference_fit
+
+router = APIRouter(prefix="/cameras/{camera_id}/calibrations", tags=["calibration"])
+Id = Annotated[int, Path(ge=1, le=2**31 - 1)]
+Pattern = Literal["chessboard", "circles", "acircles", "charuco"]
+Free = Literal[FREE_CHOICES]  # type: ignore[valid-type]
+
+
+class IntrinsicsFitOut(Out):
+    """The Zhang result, the zoom stop it gives, and the new version (unless a dry run)."""
+
+    result: dict[str, Any]
+    stop: dict[str, Any]
+    intrinsics: dict[str, Any]
+    calibration: CalibrationOut | None
+    report_url: str | None = None
+
+
+def _report_url(camera_id: int, cal: Any) -> str | None:
+    """Where the version's PNG report is served."""
+    if cal is None:
+        return None
+    return f"/api/v1/cameras/{camera_id}/calibrations/{cal.version}/report.png"
+
+
+@router.post("/intrinsics", response_model=IntrinsicsFitOut, status_code=201)
+def fit_intrinsics(
+    camera_id: Id,
+    db: DB,
+    who: Admin,
+    files: Annotated[list[UploadFile], File(description="images of the pattern")],
+    pattern: Annotated[Pattern, Form()],
+    size: Annotated[str, Form(pattern=r"^\d{1,3}x\d{1,3}$", description="e.g. 9x6")],
+    spacing_mm: Annotated[float, Form(gt=0, le=10_000)],
+    marker_mm: Annotated[float | None, Form(gt=0, le=10_000)] = None,
+    dictionary: Annotated[str, Form(max_length=40)] = "DICT_5X5_100",
+    zoom: Annotated[float, Form(gt=0, le=1e4)] = 1.0,
+    fix_aspect_ratio: Annotated[bool, Form()] = False,
+    fix_principal_point: Annotated[bool, Form()] = False,
+    zero_tangent_dist: Annotated[bool, Form()] = False,
+    fix_k3: Annotated[bool, Form()] = False,
+    outlier_factor: Annotated[float, Form(ge=1.5, le=100)] = 3.0,
+    as_linear: Annotated[bool, Form(description="store as f = zoom·f1")] = False,
+    save: Annotated[bool, Form(description="false: report only")] = True,
+) -> dict[str, Any]:
+    """Zhang's method on the images; the result becomes the zoom stop at `zoom`."""
+    cols, rows = intrinsics_fit.parse_size(size, "size")
+    uploads = [
+        intrinsics_fit.Upload(f.filename or f"file{i}", f.file.read()) for i, f in enumerate(files)
+    ]
+    spec = PatternSpec(pattern, cols, rows, spacing_mm, marker_mm, dictionary)
+    flags = ZhangFlags(fix_aspect_ratio, fix_principal_point, zero_tangent_dist, fix_k3)
+    out = intrinsics_fit.fit_and_store(
+        db, camera_id, uploads, spec, zoom, flags, outlier_factor, as_linear, save, who.actor
+    )
+    db.commit()
+    return {**out, "report_url": _report_url(camera_id, out["calibration"])}
+
+
+class ReferencePointIn(In):
+    """A pixel seen at a PTZ reading and the ground point it shows."""
+
+    pan: float = Field(ge=-3600, le=3600)
+    tilt: float = Field(ge=-360, le=360)
+    zoom: float = Field(gt=0, le=1e4)
+    u: float = Field(ge=-1e5, le=1e5)
+    v: float = Field(ge=-1e5, le=1e5)
+    latitude: float = Field(ge=-90, le=90)
+    longitude: float = Field(ge=-180, le=180)
+    height: float | None = Field(
+        default=None, ge=-1000, le=10_000, description="DEM datum; default: the DEM"
+    )
+    label: str | None = Field(default=None, max_length=80)
+
+
+class ReferenceFitIn(In):
+    """Reference points and what to fit."""
+
+    points: list[ReferencePointIn] = Field(min_length=1, max_length=2000)
+    fit: list[Free] = Field(
+        default_factory=lambda: ["azimuth_offset", "tilt_offset", "roll"], min_length=1
+    )
+    intrinsics: IntrinsicsIn | None = None
+    initial_mount: MountIn | None = None
+    loss: Literal["linear", "soft_l1", "huber", "cauchy", "arctan"] = "soft_l1"
+    f_scale_px: float | None = Field(default=None, gt=0, le=1000)
+    save: bool = True
+
+
+class ReferenceFitOut(Out):
+    """The fit's figures and the new version (unless a dry run)."""
+
+    fit: dict[str, Any]
+    calibration: CalibrationOut | None
+    report_url: str | None = None
+
+
+@router.post("/reference-points", response_model=ReferenceFitOut, status_code=201)
+def fit_reference_points(camera_id: Id, body: ReferenceFitIn, db: DB, who: Admin) -> dict[str, Any]:
+    """Fit the mount (and optionally position, height, focal scale) to reference points."""
+    data = body.model_dump()
+    data["initial_mount"] = (
+        body.initial_mount.model_dump(exclude_unset=True) if body.initial_mount else None
+    )
+    out = reference_fit.fit_and_store(db, camera_id, data, who.actor)
+    db.commit()
+    return {**out, "report_url": _report_url(camera_id, out["calibration"])}

@@ -1,0 +1,125 @@
+"""Mount from reference points: build the problem from a camera, fit, store a version."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict
+from typing import Any
+
+import numpy as np
+from sqlalchemy.orm import Session
+
+from app.errors import InvalidError
+from app.geo.calib_report import reference_points_report
+from app.geo.camera import Intrinsics, Mount
+from app.geo.errors import GeoError
+from app.geo.mount_fit import Problem, RefPoints, fit
+from app.services import calibrations as cal_service
+from app.services.cameras import get_camera
+from app.services.spatial import geo_error, site_for
+
+DEFAULT_HFOV_DEG = 60.0
+
+
+def _intrinsics(
+    body: dict[str, Any], base: dict[str, Any], free: list[str], w: int, h: int
+) -> tuple[Intrinsics, str]:
+    """Starting intrinsics: given, else the active calibration's, else a 60° guess."""
+    if body.get("intrinsics"):
+        stored = cal_service.normalize_intrinsics(body["intrinsics"], w, h)
+        return cal_service.intrinsics_model(stored), "request"
+    if base.get("intrinsics"):
+        return cal_service.intrinsics_model(base["intrinsics"]), "active calibration"
+    if "focal_scale" not in free:
+        raise InvalidError(
+            "the camera has no intrinsics yet: calibrate them, send `intrinsics`, or add "
+            "focal_scale to `fit`",
+            ["body", "fit"],
+        )
+    f = (w / 2) / math.tan(math.radians(DEFAULT_HFOV_DEG / 2))
+    return Intrinsics.linear(f, f, (w - 1) / 2, (h - 1) / 2), f"{DEFAULT_HFOV_DEG:g}° guess"
+
+
+def _points(body: dict[str, Any], w: int, h: int) -> RefPoints:
+    """Arrays of the request's points (pixels checked against the image)."""
+    pts = body["points"]
+    for i, p in enumerate(pts):
+        for key, size in (("u", w), ("v", h)):
+            if not -0.5 <= p[key] <= size - 0.5:
+                raise InvalidError(
+                    f"{key} = {p[key]} is outside the {w}x{h} image", ["body", "points", i, key]
+                )
+
+    def col(k: str) -> np.ndarray:
+        return np.array([np.nan if p.get(k) is None else p[k] for p in pts], float)
+
+    return RefPoints(
+        col("pan"),
+        col("tilt"),
+        col("zoom"),
+        col("u"),
+        col("v"),
+        col("longitude"),
+        col("latitude"),
+        col("height"),
+        [p.get("label") for p in pts],
+    )
+
+
+def fit_and_store(
+    session: Session, camera_id: int, body: dict[str, Any], actor: str
+) -> dict[str, Any]:
+    """Fit the chosen parameters; store a new calibration version unless `save` is false."""
+    cam = get_camera(session, camera_id)
+    active = cal_service.active_calibration(session, camera_id)
+    base = cal_service.settings_of(active)
+    w, h = cam.image_width, cam.image_height
+    free = list(dict.fromkeys(body["fit"]))
+    intr, intr_from = _intrinsics(body, base, free, w, h)
+    mount = Mount(**{**base["mount"], **(body.get("initial_mount") or {})})
+    site = site_for(session, cam, active)
+    pts = _points(body, w, h)
+    missing = ~np.isfinite(pts.height)
+    if missing.any():
+        e, n = site.frame.lonlat_to_enu(pts.lon[missing], pts.lat[missing])
+        heights = pts.height.copy()
+        heights[missing] = site.frame.ground_height(e, n)
+        pts = RefPoints(
+            pts.pan, pts.tilt, pts.zoom, pts.u, pts.v, pts.lon, pts.lat, heights, pts.labels
+        )
+    prob = Problem(site, intr, mount, w, h, tuple(free))
+    try:
+        res = fit(prob, pts, body["loss"], body.get("f_scale_px"), base["pixel_sigma_px"])
+    except GeoError as exc:
+        raise geo_error(exc) from exc
+    summary = res.summary()
+    summary["intrinsics_from"] = intr_from
+    summary["heights_from_dem"] = [int(i) for i in np.flatnonzero(missing)]
+    intrinsics = cal_service.intrinsics_json(res.intr)
+    out: dict[str, Any] = {"fit": summary, "calibration": None}
+    if not body.get("save", True):
+        return out
+    fx = float(res.intr.at(float(np.median(pts.zoom)))[0][0, 0])
+    angular = max(
+        [math.degrees(res.rms_px / fx)]
+        + [p["std_error"] for p in res.parameters if p["unit"] == "deg" and p["std_error"]]
+    )
+    data = {
+        **base,
+        "intrinsics": intrinsics,
+        "mount": asdict(res.mount),
+        "position": res.position or base.get("position"),
+        "calibration_sigma_deg": min(max(angular, 0.005), 10.0),
+    }
+    provenance = {
+        "fit": free,
+        "loss": res.loss,
+        "inputs": {"points": body["points"], "initial_mount": body.get("initial_mount")},
+        "result": summary,
+        "based_on_version": active.version if active else None,
+    }
+    report = reference_points_report(w, h, res.points, res.rms_px)
+    out["calibration"] = cal_service.add_calibration(
+        session, camera_id, data, actor, "reference_points", provenance, report
+    )
+    return out
