@@ -91,7 +91,7 @@ class ReferencePointIn(In):
 class ReferenceFitIn(In):
     """Reference points and what to fit."""
 
-    points: list[ReferencePointIn] = Field(min_length=1, max_length=2000)
+    points: list[ReferencePointIn] = Field(min_length=1, max_length=500)
     fit: list[Free] = Field(
         default_factory=lambda: ["azimuth_offset", "tilt_offset", "roll"], min_length=1
     )

@@ -434,24 +434,29 @@ def _parameters(
     return out
 
 
+LOO_MAX_POINTS = 30
+KFOLDS = 10
+
+
 def _leave_one_out(
     p: Problem, th: np.ndarray, pts: RefPoints, loss: str, f_scale: float
 ) -> dict[str, np.ndarray]:
-    """Refit without each point in turn; how well the others predict it."""
+    """Refit without each point in turn (above LOO_MAX_POINTS points: without each of
+    KFOLDS interleaved folds) and measure how well the others predict it."""
     n = len(pts)
+    folds = n if n <= LOO_MAX_POINTS else KFOLDS
     out = {k: np.full(n, np.nan) for k in ("px", "miss_m", "ground_m", "rms_others")}
     obs = np.column_stack([pts.u, pts.v])
-    for i in range(n):
-        keep = np.ones(n, bool)
-        keep[i] = False
-        sub, one = pts.subset(keep), pts.subset(~keep)
-        th_i, _ = _solve(p, sub, th, loss, f_scale)
-        uv_i, _ = _project(p, th_i, one, _ground_enu(p, one))
-        out["px"][i] = float(np.hypot(*(uv_i[0] - obs[i])))
-        sub_uv, _ = _project(p, th_i, sub, _ground_enu(p, sub))
-        out["rms_others"][i] = _pixel_rms(sub_uv - obs[keep])
-        out["miss_m"][i] = ray_miss(p, th_i, one)[0]
-        out["ground_m"][i] = ground_errors(p, th_i, one)[0][0]
+    for k in range(folds):
+        held = np.arange(n) % folds == k
+        sub, out_pts = pts.subset(~held), pts.subset(held)
+        th_k, _ = _solve(p, sub, th, loss, f_scale)
+        uv_k, _ = _project(p, th_k, out_pts, _ground_enu(p, out_pts))
+        out["px"][held] = np.hypot(*(uv_k - obs[held]).T)
+        sub_uv, _ = _project(p, th_k, sub, _ground_enu(p, sub))
+        out["rms_others"][held] = _pixel_rms(sub_uv - obs[~held])
+        out["miss_m"][held] = ray_miss(p, th_k, out_pts)
+        out["ground_m"][held] = ground_errors(p, th_k, out_pts)[0]
     return out
 
 
@@ -505,7 +510,8 @@ def fit(
     ground, status = ground_errors(p, th, pts)
     miss = ray_miss(p, th, pts)
     n = len(pts)
-    can_loo = leave_one_out and 2 * (n - 1) >= int(mask.sum()) + 1
+    held_out = 1 if n <= LOO_MAX_POINTS else -(-n // KFOLDS)
+    can_loo = leave_one_out and 2 * (n - held_out) >= int(mask.sum()) + 1
     nan = np.full(n, np.nan)
     loo = (
         _leave_one_out(p, th, pts, loss, f_scale_px)

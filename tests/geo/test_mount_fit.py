@@ -39,16 +39,20 @@ def site() -> Site:
     return site_for(grid, LON, LAT, 360.0)
 
 
-def _reference_points(site: Site, rng: np.random.Generator, noise_px: float) -> RefPoints:
-    """9 points over 3 PTZ positions: true pixels cast to the ground, then noised."""
+THREE = np.array([[300.0, 700.0], [960.0, 900.0], [1650.0, 650.0]])
+
+
+def _reference_points(
+    site: Site, rng: np.random.Generator, noise_px: float, uv: np.ndarray = THREE
+) -> RefPoints:
+    """Points (3 per PTZ position by default): true pixels cast to the ground, then noised."""
     cols = {k: [] for k in ("pan", "tilt", "zoom", "u", "v", "lon", "lat", "height")}
     for pan, tilt, zoom in PTZ:
         cam = CameraModel.at_ptz(INTR, TRUE, pan, tilt, zoom, W, H)
-        uv = np.array([[300.0, 700.0], [960.0, 900.0], [1650.0, 650.0]])
         loc = locate(site, cam, uv, with_uncertainty=False)
         assert all(s == "located" for s in loc.status)
         noisy = uv + rng.normal(0, noise_px, uv.shape)
-        for i in range(3):
+        for i in range(len(uv)):
             for k, val in (("pan", pan), ("tilt", tilt), ("zoom", zoom)):
                 cols[k].append(val)
             cols["u"].append(noisy[i, 0])
@@ -75,6 +79,23 @@ def test_offsets_recovered_within_005_deg_from_9_points_with_1px_noise(site: Sit
     by = {p["name"]: p for p in res.parameters}
     assert 0 < by["azimuth_offset_deg"]["std_error"] < 0.05
     assert all(p["ground_error_m"] is not None for p in res.points)
+
+
+def test_many_points_get_cross_validated_check_errors(site: Site) -> None:
+    """45 points (above the leave-one-out limit) are checked by 10 folds: every point gets a
+    check error near the noise level, and a gross error is still flagged."""
+    uu, vv = np.meshgrid(np.linspace(200, 1700, 5), np.linspace(640, 1000, 3))
+    pts = _reference_points(
+        site, np.random.default_rng(5), 1.0, np.column_stack([uu.ravel(), vv.ravel()])
+    )
+    assert len(pts) == 45
+    v = pts.v.copy()
+    v[20] += 30.0
+    prob = Problem(site, INTR, TRUE, W, H, ("azimuth_offset", "tilt_offset", "roll"))
+    res = fit(prob, replace(pts, v=v))
+    assert all(p["loo_px"] is not None for p in res.points)
+    assert res.loo_median_px is not None and res.loo_median_px < 3.0
+    assert [p["index"] for p in res.points if p["outlier"]] == [20]
 
 
 def test_gross_error_is_flagged_as_outlier(site: Site) -> None:
