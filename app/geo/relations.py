@@ -1,0 +1,167 @@
+"""How a located detection relates to licensed areas and restricted zones (DESIGN.md §6).
+
+Containment is PNPoly on WGS84 lon/lat (the stored geometry); distances are metres in the
+camera's local frame. The probability that the true position is outside an area is
+p_outside = Φ(d / σ) with d the signed distance to its boundary and σ the 1-sigma position
+error along the direction to the nearest boundary point (the boundary taken as straight
+there). A position "straddles" a boundary when 0.05 < p_outside < 0.95.
+
+Precedence: a restricted zone (any class) → a zone boundary straddled (uncertain) →
+classes that are not mining equipment are `ignored` → inside a licence (the deepest one,
+valid licences first): uncertain if straddled, else near_boundary / inside /
+expired_licence → outside every licence: uncertain if the nearest boundary is straddled,
+else cross_border (nearest monitored mine within its radius) or illegal_mining.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from datetime import date
+
+import numpy as np
+from scipy.special import ndtr
+
+from app.geo.pnpoly import Rings, contains, signed_distance
+
+ALARMING = ("cross_border", "illegal_mining", "expired_licence", "restricted_zone", "near_boundary")
+STRADDLE = (0.05, 0.95)
+
+
+@dataclass(frozen=True)
+class Area:
+    """A licensed area or a restricted zone, in lon/lat and in the camera's local frame."""
+
+    id: int
+    lonlat: Rings
+    local: Rings
+    valid_from: date | None = None
+    valid_to: date | None = None
+    warning_band_m: float = 20.0
+    cross_border_radius_m: float = 500.0
+    monitored: bool = True
+
+    def valid_on(self, day: date) -> bool:
+        """Whether the licence is valid that day (open ends are unbounded)."""
+        return (self.valid_from is None or self.valid_from <= day) and (
+            self.valid_to is None or day <= self.valid_to
+        )
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """The relation of one detection."""
+
+    relation: str
+    mine_id: int | None = None
+    zone_id: int | None = None
+    distance_m: float | None = None  # signed distance to the deciding licence boundary
+    p_outside: float | None = None  # probability of being outside the deciding licence
+    reason: str | None = None
+
+
+@dataclass(frozen=True)
+class _Measure:
+    """Signed distance and p_outside of every point against one area."""
+
+    d: np.ndarray
+    p_out: np.ndarray
+    inside: np.ndarray
+
+
+def _measure(
+    area: Area, lon: np.ndarray, lat: np.ndarray, e: np.ndarray, n: np.ndarray, cov: np.ndarray
+) -> _Measure:
+    """Containment on lon/lat, signed metres and p_outside in the local frame."""
+    inside = contains(area.lonlat, lon, lat)
+    dist, near = signed_distance(area.local, e, n)
+    d = np.where(inside, -np.abs(dist), np.abs(dist))
+    normal = np.column_stack([e - near[:, 0], n - near[:, 1]])
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+    sig2 = np.einsum("ki,kij,kj->k", normal, np.nan_to_num(cov, nan=0.0), normal)
+    sig = np.sqrt(np.maximum(sig2, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.where(sig > 1e-9, d / np.where(sig > 1e-9, sig, 1.0), np.sign(d) * np.inf)
+    p = np.where(np.isinf(z), (z > 0).astype(float), ndtr(np.where(np.isinf(z), 0.0, z)))
+    return _Measure(d, p, inside)
+
+
+def _straddles(p: float) -> bool:
+    """True when the position could lie on either side."""
+    return STRADDLE[0] < p < STRADDLE[1]
+
+
+def classify(
+    lon: np.ndarray,
+    lat: np.ndarray,
+    e: np.ndarray,
+    n: np.ndarray,
+    cov: np.ndarray,
+    classes: list[str],
+    day: date,
+    licences: list[Area],
+    zones: list[Area],
+    mining_classes: frozenset[str],
+) -> list[Verdict]:
+    """The relation of each located point (arrays of one batch)."""
+    lic = [_measure(a, lon, lat, e, n, cov) for a in licences]
+    zon = [_measure(z, lon, lat, e, n, cov) for z in zones]
+    out = []
+    for k, cls in enumerate(classes):
+        out.append(_one(k, cls, day, licences, lic, zones, zon, mining_classes))
+    return out
+
+
+def _one(
+    k: int,
+    cls: str,
+    day: date,
+    licences: list[Area],
+    lic: list[_Measure],
+    zones: list[Area],
+    zon: list[_Measure],
+    mining: frozenset[str],
+) -> Verdict:
+    """The relation of point k."""
+    for z, m in zip(zones, zon, strict=True):
+        if m.p_out[k] <= STRADDLE[0] and m.inside[k]:
+            return Verdict("restricted_zone", zone_id=z.id, p_outside=float(m.p_out[k]))
+    for z, m in zip(zones, zon, strict=True):
+        if _straddles(m.p_out[k]):
+            return Verdict(
+                "uncertain",
+                zone_id=z.id,
+                p_outside=float(m.p_out[k]),
+                reason="the position straddles a restricted zone's boundary",
+            )
+    if cls not in mining:
+        return Verdict("ignored", reason=f"class {cls!r} only counts in restricted zones")
+    if not licences:
+        return Verdict("illegal_mining", p_outside=1.0, reason="no licensed area is known here")
+    containing = [i for i, m in enumerate(lic) if m.inside[k]]
+    if containing:
+        # valid licences first, then the deepest
+        i = min(containing, key=lambda i: (not licences[i].valid_on(day), lic[i].d[k]))
+        a, d, p = licences[i], float(lic[i].d[k]), float(lic[i].p_out[k])
+        if _straddles(p):
+            return Verdict(
+                "uncertain", a.id, None, d, p, "the position straddles the licence boundary"
+            )
+        if not a.valid_on(day):
+            return Verdict("expired_licence", a.id, None, d, p)
+        return Verdict("near_boundary" if -d < a.warning_band_m else "inside", a.id, None, d, p)
+    i = int(np.argmin([m.d[k] for m in lic]))
+    d, p = float(lic[i].d[k]), float(lic[i].p_out[k])
+    if _straddles(p):
+        return Verdict(
+            "uncertain", licences[i].id, None, d, p, "the position straddles the licence boundary"
+        )
+    near = [
+        (float(m.d[k]), a)
+        for a, m in zip(licences, lic, strict=True)
+        if a.monitored and m.d[k] <= a.cross_border_radius_m
+    ]
+    if near:
+        dm, a = min(near, key=lambda t: t[0])
+        mi = licences.index(a)
+        return Verdict("cross_border", a.id, None, dm, float(lic[mi].p_out[k]))
+    return Verdict("illegal_mining", None, None, d, p, f"nearest licence: mine {licences[i].id}")
