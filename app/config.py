@@ -36,6 +36,23 @@ class Settings(BaseSettings):
     login_max_failures: int = Field(default=5, ge=1, description="failed logins allowed per window")
     login_window_s: int = Field(default=900, ge=1)
     max_page_size: int = 500
+    # detections, tracks and alarms (DESIGN.md §6)
+    mining_classes: str = Field(
+        default="excavator,bulldozer,loader,drill",
+        description="comma-separated classes that count as mining equipment",
+    )
+    alarm_inertia: int = Field(default=3, ge=1, le=1000, description="consecutive detections")
+    alarm_min_dwell_s: float = Field(default=10.0, ge=0, description="seconds held")
+    episode_timeout_s: float = Field(default=300.0, gt=0, description="unseen this long: ended")
+    track_gate_m: float = Field(default=30.0, gt=0, description="server tracking distance gate")
+    track_gate_s: float = Field(default=60.0, gt=0, description="server tracking time gate")
+    frame_ttl_s: float = Field(default=86400.0, gt=0, description="non-evidence frames expire")
+    evidence_window_s: float = Field(default=30.0, ge=0, description="frame-to-detection gap")
+    max_future_s: float = Field(default=300.0, ge=0, description="captured_at ahead of now")
+
+    def mining_class_set(self) -> frozenset[str]:
+        """The classes that count as mining equipment."""
+        return frozenset(c.strip() for c in self.mining_classes.split(",") if c.strip())
 
     def resolved_database_url(self) -> str:
         """The database URL to use, defaulting to a SQLite file in the data directory."""

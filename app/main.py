@@ -13,19 +13,23 @@ from fastapi.staticfiles import StaticFiles
 from app import __version__
 from app.api import (
     admin,
+    alarms,
     auth,
     calibration_fits,
     calibrations,
     cameras,
     dems,
+    detections,
     errors,
     mines,
     spatial,
     zones,
 )
+from app.api import events as events_api
 from app.api.limits import BodyLimitMiddleware
 from app.config import Settings, get_settings
 from app.db.engine import make_engine, make_session_factory
+from app.services import events
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 
@@ -37,7 +41,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
+        listener = None
+        if engine.dialect.name == "postgresql":
+            listener = events.PgListener(events.pg_dsn(engine.url.render_as_string(False)))
+            listener.start()
+            listener.ready.wait(5)
         yield
+        if listener:
+            listener.stop()
         engine.dispose()
 
     app = FastAPI(
@@ -68,6 +79,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         calibrations,
         calibration_fits,
         spatial,
+        detections,
+        alarms,
+        events_api,
     ):
         api.include_router(module.router)
 

@@ -37,7 +37,10 @@ def _routes(client: TestClient) -> list[tuple[str, str]]:
                     .replace("camera_id", "1")
                     .replace("zone_id", "1")
                     .replace("user_id", "1")
-                    .replace("key_id", "1"),
+                    .replace("key_id", "1")
+                    .replace("alarm_id", "1")
+                    .replace("version", "1")
+                    .replace("frame_id", "0" * 32),
                 )
             )
     return out
@@ -58,20 +61,34 @@ def test_every_endpoint_needs_auth(client: TestClient) -> None:
         assert r.status_code == 401, (method, path, r.status_code)
 
 
+INGEST = {("POST", "/api/v1/detections"), ("POST", "/api/v1/cameras/1/frames")}
+
+
 def test_scopes_are_enforced_on_every_endpoint(client: TestClient) -> None:
+    """ingest keys only ingest; read keys read; operate keys also handle alarms."""
     ingest = {"Authorization": f"Bearer {_key(client, ['ingest'])}"}
     read = {"Authorization": f"Bearer {_key(client, ['read'])}"}
+    operate = {"Authorization": f"Bearer {_key(client, ['read', 'operate'])}"}
     for method, path in _routes(client):
         if (method, path) in PUBLIC or path == "/api/v1/auth/me" or path == "/api/v1/auth/logout":
             continue
         r = client.request(method, path, headers=ingest)
-        assert r.status_code == 403, (method, path, r.status_code)
+        assert (r.status_code == 403) == ((method, path) not in INGEST), (
+            method,
+            path,
+            r.status_code,
+        )
+        if path == "/api/v1/events":
+            continue  # an allowed request would stream forever; its 401/403 are checked above
         r = client.request(method, path, headers=read)
         reads = method == "GET" or path.endswith(("/locate", "/project"))
-        wants_admin = not reads or path.startswith(
+        wants_more = not reads or path.startswith(
             ("/api/v1/users", "/api/v1/api-keys", "/api/v1/audit")
         )
-        assert (r.status_code == 403) == wants_admin, (method, path, r.status_code)
+        assert (r.status_code == 403) == wants_more, (method, path, r.status_code)
+        is_workflow = path.endswith(("/acknowledge", "/resolve"))
+        r = client.request(method, path, headers=operate)
+        assert (r.status_code == 403) == (wants_more and not is_workflow), (method, path)
 
 
 def test_api_key_is_shown_once_hashed_and_revocable(client: TestClient) -> None:

@@ -20,7 +20,9 @@ _DIR.mkdir(parents=True, exist_ok=True)
 _URL = f"sqlite:///{_DIR / 'fuzz.db'}"
 upgrade(_URL)
 APP = create_app(Settings(data_dir=_DIR, database_url=_URL, bootstrap_admin_key=ADMIN_KEY))
-schema = schemathesis.openapi.from_asgi("/openapi.json", APP)
+# the event stream never ends by design; its auth is checked in test_auth and its
+# content in test_events
+schema = schemathesis.openapi.from_asgi("/openapi.json", APP).exclude(path="/api/v1/events")
 MAX_EXAMPLES = int(os.environ.get("PITWATCH_FUZZ_EXAMPLES", "25"))
 
 
@@ -53,6 +55,20 @@ def _seed() -> None:
                 "image_height": 480,
                 "dem_id": 1,
                 "mine_ids": [1],
+            },
+        )
+        c.post(
+            "/api/v1/cameras/1/calibrations",
+            headers=ADMIN,
+            json={
+                "intrinsics": {
+                    "model": "linear_zoom",
+                    "fx1": 600,
+                    "fy1": 600,
+                    "cx": 319.5,
+                    "cy": 239.5,
+                },
+                "mount": {"tilt_offset_deg": -10},
             },
         )
 

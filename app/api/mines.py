@@ -42,6 +42,12 @@ class MineIn(In):
     )
     warning_band_m: float = Field(default=20.0, ge=0, le=10000)
     cross_border_radius_m: float = Field(default=500.0, ge=0, le=100000)
+    alarm_inertia: int | None = Field(
+        default=None, ge=1, le=1000, description="consecutive detections; default: global"
+    )
+    alarm_min_dwell_s: float | None = Field(
+        default=None, ge=0, le=86400, description="seconds held; default: global"
+    )
 
 
 class MinePatch(In):
@@ -55,6 +61,8 @@ class MinePatch(In):
     crs: str | None = Field(default=None, min_length=1, max_length=20000)
     warning_band_m: float | None = Field(default=None, ge=0, le=10000)
     cross_border_radius_m: float | None = Field(default=None, ge=0, le=100000)
+    alarm_inertia: int | None = Field(default=None, ge=1, le=1000)
+    alarm_min_dwell_s: float | None = Field(default=None, ge=0, le=86400)
 
 
 class MineOut(Out):
@@ -71,6 +79,8 @@ class MineOut(Out):
     area_m2: float
     warning_band_m: float
     cross_border_radius_m: float
+    alarm_inertia: int | None
+    alarm_min_dwell_s: float | None
     created_at: datetime
     updated_at: datetime
 

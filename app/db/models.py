@@ -92,6 +92,7 @@ class AuditEntry(Base):
     action: Mapped[str] = mapped_column(String(64))
     target_type: Mapped[str] = mapped_column(String(32))
     target_id: Mapped[str | None] = mapped_column(String(64))
+    __table_args__ = (Index("ix_audit_log_target", "target_type", "target_id"),)
     details: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
 
 
@@ -145,6 +146,9 @@ class Mine(Base):
     area_m2: Mapped[float] = mapped_column(Float)
     warning_band_m: Mapped[float] = mapped_column(Float, default=20.0)
     cross_border_radius_m: Mapped[float] = mapped_column(Float, default=500.0)
+    # alarm rules for this mine; None = the global settings
+    alarm_inertia: Mapped[int | None] = mapped_column(Integer)
+    alarm_min_dwell_s: Mapped[float | None] = mapped_column(Float)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow, onupdate=utcnow)
 
@@ -220,3 +224,6 @@ class CameraCalibration(Base):
     is_active: Mapped[bool] = mapped_column(default=False)
     created_by: Mapped[str] = mapped_column(String(160))
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+
+
+from app.db import ingest_models as _ingest_models  # noqa: E402,F401  (registers the tables)

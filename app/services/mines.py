@@ -21,6 +21,8 @@ MINE_FIELDS = (
     "valid_to",
     "warning_band_m",
     "cross_border_radius_m",
+    "alarm_inertia",
+    "alarm_min_dwell_s",
 )
 
 

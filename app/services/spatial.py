@@ -20,6 +20,7 @@ from app.geo.overlay import footprint, polygon_overlay
 from app.geo.raycast import Terrain
 from app.geo.spatial import Sigmas, Site, check_pixels, locate, project
 from app.services import dem_cache
+from app.services.area_index import rings_of
 from app.services.calibrations import active_calibration, to_models
 from app.services.cameras import get_camera
 
@@ -180,12 +181,6 @@ def footprint_geojson(v: View) -> dict[str, Any]:
     return {"type": "Feature", "geometry": poly, "properties": {"camera_id": v.camera.id, **props}}
 
 
-def _rings(geojson: dict[str, Any]) -> list[np.ndarray]:
-    """Every ring of a stored Polygon/MultiPolygon."""
-    polys = [geojson["coordinates"]] if geojson["type"] == "Polygon" else geojson["coordinates"]
-    return [np.asarray(r, float) for p in polys for r in p]
-
-
 def overlay(session: Session, v: View) -> dict[str, Any]:
     """Licensed areas of the camera's mines and all restricted zones as pixel polylines."""
     items = []
@@ -195,7 +190,7 @@ def overlay(session: Session, v: View) -> dict[str, Any]:
                 "kind": "licensed_area",
                 "id": m.id,
                 "name": m.name,
-                "polylines": polygon_overlay(v.site, v.model, _rings(m.licensed_area)),
+                "polylines": polygon_overlay(v.site, v.model, rings_of(m.licensed_area)),
             }
         )
     for z in session.scalars(select(RestrictedZone)):
@@ -204,7 +199,7 @@ def overlay(session: Session, v: View) -> dict[str, Any]:
                 "kind": "restricted_zone",
                 "id": z.id,
                 "name": z.name,
-                "polylines": polygon_overlay(v.site, v.model, _rings(z.area)),
+                "polylines": polygon_overlay(v.site, v.model, rings_of(z.area)),
             }
         )
     return {

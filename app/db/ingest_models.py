@@ -1,0 +1,156 @@
+"""Models of what detector clients send and what PitWatch makes of it: frames,
+detections, equipment tracks, alarms, and idempotency records."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    LargeBinary,
+    String,
+    Text,
+    UniqueConstraint,
+)
+from sqlalchemy.orm import Mapped, mapped_column
+
+from app.db.base import Base, UTCDateTime, utcnow
+
+
+class Frame(Base):
+    """A camera picture (JPEG) with the PTZ state it was taken at."""
+
+    __tablename__ = "frames"
+    __table_args__ = (Index("ix_frames_camera_captured", "camera_id", "captured_at"),)
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    camera_id: Mapped[int] = mapped_column(ForeignKey("cameras.id", ondelete="CASCADE"))
+    captured_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    pan: Mapped[float] = mapped_column(Float)
+    tilt: Mapped[float] = mapped_column(Float)
+    zoom: Mapped[float] = mapped_column(Float)
+    width: Mapped[int] = mapped_column(Integer)
+    height: Mapped[int] = mapped_column(Integer)
+    bytes: Mapped[int] = mapped_column(Integer)
+    jpeg: Mapped[bytes] = mapped_column(LargeBinary, deferred=True)
+    is_evidence: Mapped[bool] = mapped_column(default=False)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+
+
+class Track(Base):
+    """One piece of equipment followed over time, with its current alarming streak."""
+
+    __tablename__ = "tracks"
+    __table_args__ = (UniqueConstraint("camera_id", "client_track_id"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    camera_id: Mapped[int] = mapped_column(ForeignKey("cameras.id", ondelete="CASCADE"), index=True)
+    client_track_id: Mapped[str | None] = mapped_column(String(100))
+    cls: Mapped[str] = mapped_column(String(40))
+    first_seen_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    last_seen_at: Mapped[datetime] = mapped_column(UTCDateTime(), index=True)
+    last_latitude: Mapped[float | None] = mapped_column(Float)
+    last_longitude: Mapped[float | None] = mapped_column(Float)
+    detection_count: Mapped[int] = mapped_column(Integer, default=0)
+    streak_key: Mapped[str | None] = mapped_column(String(64))  # "kind:mine:zone"
+    streak_count: Mapped[int] = mapped_column(Integer, default=0)
+    streak_started_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
+
+
+class Alarm(Base):
+    """One alarm episode of a (track, kind, mine or zone)."""
+
+    __tablename__ = "alarms"
+    __table_args__ = (Index("ix_alarms_track_kind", "track_id", "kind"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    kind: Mapped[str] = mapped_column(String(24), index=True)
+    status: Mapped[str] = mapped_column(String(16), default="open", index=True)
+    mine_id: Mapped[int | None] = mapped_column(
+        ForeignKey("mines.id", ondelete="SET NULL"), index=True
+    )
+    zone_id: Mapped[int | None] = mapped_column(
+        ForeignKey("restricted_zones.id", ondelete="SET NULL")
+    )
+    camera_id: Mapped[int] = mapped_column(ForeignKey("cameras.id", ondelete="CASCADE"), index=True)
+    track_id: Mapped[int] = mapped_column(ForeignKey("tracks.id", ondelete="CASCADE"))
+    opened_at: Mapped[datetime] = mapped_column(UTCDateTime(), index=True)
+    last_seen_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    ended_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
+    end_reason: Mapped[str | None] = mapped_column(String(32))
+    detection_count: Mapped[int] = mapped_column(Integer, default=0)
+    latitude: Mapped[float] = mapped_column(Float)
+    longitude: Mapped[float] = mapped_column(Float)
+    uncertainty: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    max_distance_outside_m: Mapped[float | None] = mapped_column(Float)
+    opening_detection_id: Mapped[int | None] = mapped_column(Integer)
+    evidence_frame_id: Mapped[str | None] = mapped_column(
+        ForeignKey("frames.id", ondelete="SET NULL")
+    )
+    acknowledged_by: Mapped[str | None] = mapped_column(String(160))
+    acknowledged_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
+    resolved_by: Mapped[str | None] = mapped_column(String(160))
+    resolved_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
+    disposition: Mapped[str | None] = mapped_column(String(16))
+    note: Mapped[str] = mapped_column(Text, default="")
+    updated_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow, onupdate=utcnow)
+
+
+class Detection(Base):
+    """One reported object: where it is, how it relates to the licences, its track."""
+
+    __tablename__ = "detections"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    camera_id: Mapped[int] = mapped_column(ForeignKey("cameras.id", ondelete="CASCADE"), index=True)
+    track_id: Mapped[int | None] = mapped_column(
+        ForeignKey("tracks.id", ondelete="SET NULL"), index=True
+    )
+    frame_id: Mapped[str | None] = mapped_column(ForeignKey("frames.id", ondelete="SET NULL"))
+    alarm_id: Mapped[int | None] = mapped_column(
+        ForeignKey("alarms.id", ondelete="SET NULL"), index=True
+    )
+    captured_at: Mapped[datetime] = mapped_column(UTCDateTime(), index=True)
+    cls: Mapped[str] = mapped_column(String(40))
+    confidence: Mapped[float | None] = mapped_column(Float)
+    bbox: Mapped[list[float]] = mapped_column(JSON)
+    ground_u: Mapped[float] = mapped_column(Float)
+    ground_v: Mapped[float] = mapped_column(Float)
+    pan: Mapped[float] = mapped_column(Float)
+    tilt: Mapped[float] = mapped_column(Float)
+    zoom: Mapped[float] = mapped_column(Float)
+    status: Mapped[str] = mapped_column(String(16))
+    reason: Mapped[str | None] = mapped_column(Text)
+    latitude: Mapped[float | None] = mapped_column(Float)
+    longitude: Mapped[float | None] = mapped_column(Float)
+    height_m: Mapped[float | None] = mapped_column(Float)
+    range_m: Mapped[float | None] = mapped_column(Float)
+    uncertainty: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    relation: Mapped[str] = mapped_column(String(24), index=True)
+    mine_id: Mapped[int | None] = mapped_column(ForeignKey("mines.id", ondelete="SET NULL"))
+    zone_id: Mapped[int | None] = mapped_column(
+        ForeignKey("restricted_zones.id", ondelete="SET NULL")
+    )
+    distance_m: Mapped[float | None] = mapped_column(Float)
+    p_outside: Mapped[float | None] = mapped_column(Float)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+
+
+class IdempotencyRecord(Base):
+    """The first response to a request sent with an Idempotency-Key."""
+
+    __tablename__ = "idempotency_keys"
+    __table_args__ = (UniqueConstraint("actor", "key"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    actor: Mapped[str] = mapped_column(String(160))
+    key: Mapped[str] = mapped_column(String(200))
+    body_sha256: Mapped[str] = mapped_column(String(64))
+    status_code: Mapped[int] = mapped_column(Integer)
+    response: Mapped[dict[str, Any]] = mapped_column(JSON)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow, index=True)

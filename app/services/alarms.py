@@ -1,0 +1,220 @@
+"""The alarm workflow and queries: list, detail, acknowledge, resolve, exports, statistics."""
+
+from __future__ import annotations
+
+import csv
+import io
+from collections import defaultdict
+from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
+from typing import Any
+
+from sqlalchemy import Select, select
+from sqlalchemy.orm import Session
+
+from app.db import audit
+from app.db.ingest_models import Alarm, Detection
+from app.db.models import AuditEntry
+from app.db.pagination import paginate
+from app.errors import ConflictError, NotFoundError
+from app.services import events
+from app.services.alarm_rules import alarm_event
+
+STATUSES = ("open", "acknowledged", "resolved")
+DISPOSITIONS = ("confirmed", "false_positive")
+
+
+@dataclass(frozen=True)
+class AlarmFilter:
+    """Filters of the alarm list and exports."""
+
+    status: str | None = None
+    kind: str | None = None
+    mine_id: int | None = None
+    camera_id: int | None = None
+    since: datetime | None = None
+    until: datetime | None = None
+
+    def apply(self, stmt: Select[Any]) -> Select[Any]:
+        """Add the filters to a query on Alarm."""
+        for col, val in (
+            (Alarm.status, self.status),
+            (Alarm.kind, self.kind),
+            (Alarm.mine_id, self.mine_id),
+            (Alarm.camera_id, self.camera_id),
+        ):
+            if val is not None:
+                stmt = stmt.where(col == val)
+        if self.since is not None:
+            stmt = stmt.where(Alarm.opened_at >= self.since)
+        if self.until is not None:
+            stmt = stmt.where(Alarm.opened_at < self.until)
+        return stmt
+
+
+def list_alarms(
+    session: Session, f: AlarmFilter, cursor: str | None, limit: int
+) -> tuple[list[Alarm], str | None]:
+    """Newest first, one page."""
+    return paginate(session, f.apply(select(Alarm)), Alarm.id, cursor, limit, descending=True)
+
+
+def get_alarm(session: Session, alarm_id: int) -> Alarm:
+    """One alarm or 404."""
+    a = session.get(Alarm, alarm_id)
+    if a is None:
+        raise NotFoundError(f"no alarm {alarm_id}")
+    return a
+
+
+def detail(session: Session, alarm_id: int) -> dict[str, Any]:
+    """An alarm with its detections, the track path and the audit trail."""
+    a = get_alarm(session, alarm_id)
+    dets = list(
+        session.scalars(
+            select(Detection)
+            .where(Detection.alarm_id == a.id)
+            .order_by(Detection.captured_at, Detection.id)
+        )
+    )
+    path = session.execute(
+        select(Detection.captured_at, Detection.longitude, Detection.latitude)
+        .where(Detection.track_id == a.track_id, Detection.latitude.is_not(None))
+        .order_by(Detection.captured_at, Detection.id)
+        .limit(5000)
+    ).all()
+    trail = list(
+        session.scalars(
+            select(AuditEntry)
+            .where(AuditEntry.target_type == "alarm", AuditEntry.target_id == str(a.id))
+            .order_by(AuditEntry.at, AuditEntry.id)
+        )
+    )
+    return {
+        "alarm": a,
+        "detections": dets,
+        "track_path": {
+            "type": "LineString",
+            "coordinates": [[p.longitude, p.latitude] for p in path],
+            "times": [p.captured_at.isoformat() for p in path],
+        },
+        "audit": trail,
+    }
+
+
+def acknowledge(session: Session, alarm_id: int, actor: str, note: str) -> Alarm:
+    """open → acknowledged."""
+    a = get_alarm(session, alarm_id)
+    if a.status != "open":
+        raise ConflictError(
+            f"alarm {alarm_id} is {a.status}; only an open alarm can be acknowledged"
+        )
+    a.status, a.acknowledged_by, a.acknowledged_at = "acknowledged", actor, datetime.now(UTC)
+    if note:
+        a.note = note
+    audit.record(session, actor, "alarm.acknowledge", "alarm", a.id, {"note": note})
+    events.publish(session, "alarm.updated", alarm_event(a))
+    return a
+
+
+def resolve(session: Session, alarm_id: int, actor: str, disposition: str, note: str) -> Alarm:
+    """open or acknowledged → resolved, with a disposition."""
+    a = get_alarm(session, alarm_id)
+    if a.status == "resolved":
+        raise ConflictError(f"alarm {alarm_id} is already resolved")
+    a.status, a.resolved_by, a.resolved_at = "resolved", actor, datetime.now(UTC)
+    a.disposition = disposition
+    if note:
+        a.note = note
+    audit.record(
+        session, actor, "alarm.resolve", "alarm", a.id, {"disposition": disposition, "note": note}
+    )
+    events.publish(session, "alarm.updated", alarm_event(a))
+    return a
+
+
+EXPORT_FIELDS = (
+    "id",
+    "kind",
+    "status",
+    "mine_id",
+    "zone_id",
+    "camera_id",
+    "track_id",
+    "opened_at",
+    "last_seen_at",
+    "ended_at",
+    "detection_count",
+    "latitude",
+    "longitude",
+    "max_distance_outside_m",
+    "acknowledged_by",
+    "resolved_by",
+    "disposition",
+    "note",
+)
+EXPORT_LIMIT = 100_000
+
+
+def _rows(session: Session, f: AlarmFilter) -> list[Alarm]:
+    """Every alarm the filter selects (oldest first, capped)."""
+    return list(session.scalars(f.apply(select(Alarm)).order_by(Alarm.id).limit(EXPORT_LIMIT)))
+
+
+def _value(a: Alarm, k: str) -> Any:
+    """A field for export (times as ISO 8601)."""
+    v = getattr(a, k)
+    return v.isoformat() if isinstance(v, datetime) else v
+
+
+def export_csv(session: Session, f: AlarmFilter) -> str:
+    """The alarms as CSV (formula-looking text is quoted with a leading apostrophe)."""
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(EXPORT_FIELDS)
+    for a in _rows(session, f):
+        row = [_value(a, k) for k in EXPORT_FIELDS]
+        w.writerow(["'" + v if isinstance(v, str) and v[:1] in "=+-@\t\r" else v for v in row])
+    return buf.getvalue()
+
+
+def export_geojson(session: Session, f: AlarmFilter) -> dict[str, Any]:
+    """The alarms as a GeoJSON FeatureCollection of points."""
+    return {
+        "type": "FeatureCollection",
+        "features": [
+            {
+                "type": "Feature",
+                "id": a.id,
+                "geometry": {"type": "Point", "coordinates": [a.longitude, a.latitude]},
+                "properties": {
+                    k: _value(a, k) for k in EXPORT_FIELDS if k not in ("latitude", "longitude")
+                },
+            }
+            for a in _rows(session, f)
+        ],
+    }
+
+
+def stats_per_day(session: Session, days: int, now: datetime | None = None) -> dict[str, Any]:
+    """Alarms opened per mine per UTC day over the last `days` days (zeros included)."""
+    now = now or datetime.now(UTC)
+    start = (now - timedelta(days=days - 1)).date()
+    since = datetime(start.year, start.month, start.day, tzinfo=UTC)
+    counts: dict[int | None, dict[str, int]] = defaultdict(lambda: defaultdict(int))
+    for mine_id, opened in session.execute(
+        select(Alarm.mine_id, Alarm.opened_at).where(Alarm.opened_at >= since)
+    ):
+        counts[mine_id][opened.date().isoformat()] += 1
+    day_list = [(start + timedelta(days=i)).isoformat() for i in range(days)]
+    return {
+        "days": day_list,
+        "series": [
+            {
+                "mine_id": mine_id,
+                "counts": [per.get(d, 0) for d in day_list],
+                "total": sum(per.values()),
+            }
+            for mine_id, per in sorted(counts.items(), key=lambda kv: (kv[0] is None, kv[0] or 0))
+        ],
+    }

@@ -1,0 +1,232 @@
+"""Detection batches: locate, classify, track, raise alarms and store, all in one unit of work."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
+from typing import Any
+
+import numpy as np
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.db.ingest_models import Detection, Frame, IdempotencyRecord
+from app.errors import ConflictError, InvalidError
+from app.geo.relations import classify
+from app.geo.spatial import Located, locate
+from app.services import events
+from app.services.alarm_rules import Rules, apply, end_stale, find_track
+from app.services.area_index import areas_near
+from app.services.cameras import get_camera
+from app.services.spatial import View, view
+
+
+@dataclass(frozen=True)
+class IngestConfig:
+    """What ingest needs from the settings."""
+
+    rules: Rules
+    mining_classes: frozenset[str]
+    max_future_s: float
+
+
+def body_hash(body: dict[str, Any]) -> str:
+    """SHA-256 of a request body in canonical JSON."""
+    return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def replay(session: Session, actor: str, key: str, sha: str) -> dict[str, Any] | None:
+    """The stored response of an earlier request with this key; 409 if its body differed."""
+    rec = session.scalar(
+        select(IdempotencyRecord).where(
+            IdempotencyRecord.actor == actor, IdempotencyRecord.key == key
+        )
+    )
+    if rec is None:
+        return None
+    if rec.body_sha256 != sha:
+        raise ConflictError("this Idempotency-Key was used with a different request body")
+    return rec.response
+
+
+def _check(body: dict[str, Any], width: int, height: int, max_future_s: float) -> None:
+    """Boxes and ground points inside the image, capture time not in the future."""
+    t: datetime = body["captured_at"]
+    if t > datetime.now(UTC) + timedelta(seconds=max_future_s):
+        raise InvalidError(
+            f"captured_at is more than {max_future_s:g} s in the future", ["body", "captured_at"]
+        )
+    for i, o in enumerate(body["objects"]):
+        x1, y1, x2, y2 = o["bbox"]
+        if x2 <= x1 or y2 <= y1:
+            raise InvalidError("bbox must have x2 > x1 and y2 > y1", ["body", "objects", i, "bbox"])
+        if x1 < -0.5 or y1 < -0.5 or x2 > width - 0.5 or y2 > height - 0.5:
+            raise InvalidError(
+                f"bbox {o['bbox']} is not inside the {width}x{height} image",
+                ["body", "objects", i, "bbox"],
+            )
+        gp = o.get("ground_point")
+        if gp is not None and not (-0.5 <= gp[0] <= width - 0.5 and -0.5 <= gp[1] <= height - 0.5):
+            raise InvalidError(
+                f"ground_point {gp} is not inside the image", ["body", "objects", i, "ground_point"]
+            )
+
+
+def _locate(
+    session: Session, body: dict[str, Any], uv: np.ndarray
+) -> tuple[View | None, Located | None, str | None]:
+    """The view and located points, or why nothing can be located."""
+    p = body["ptz"]
+    try:
+        v = view(session, body["camera_id"], p["pan"], p["tilt"], p["zoom"])
+    except ConflictError:
+        return None, None, "the camera has no calibration"
+    except InvalidError as exc:
+        return None, None, exc.message
+    return v, locate(v.site, v.model, uv, v.sigmas), None
+
+
+def _num(x: float) -> float | None:
+    """JSON-safe float."""
+    return float(x) if np.isfinite(x) else None
+
+
+def ingest(
+    session: Session, actor: str, body: dict[str, Any], key: str | None, cfg: IngestConfig
+) -> dict[str, Any]:
+    """Store one batch; the response per object (see DESIGN.md §9)."""
+    cam = get_camera(session, body["camera_id"])
+    _check(body, cam.image_width, cam.image_height, cfg.max_future_s)
+    frame_id = body.get("frame_id")
+    if frame_id is not None:
+        f = session.get(Frame, frame_id)
+        if f is None or f.camera_id != cam.id:
+            raise InvalidError(f"camera {cam.id} has no frame {frame_id}", ["body", "frame_id"])
+    t: datetime = body["captured_at"]
+    objs = body["objects"]
+    end_stale(session, t, cfg.rules.episode_timeout_s)
+    uv = np.array(
+        [o["ground_point"] or [(o["bbox"][0] + o["bbox"][2]) / 2, o["bbox"][3]] for o in objs],
+        float,
+    )
+    v, loc, why = _locate(session, body, uv)
+    verdicts: list[Any] = [None] * len(objs)
+    if loc is not None and v is not None:
+        ok = np.array([s == "located" for s in loc.status])
+        if ok.any():
+            idx = np.flatnonzero(ok)
+            licences, zones = areas_near(session, v.site, cam, loc.lon[idx], loc.lat[idx])
+            res = classify(
+                loc.lon[idx],
+                loc.lat[idx],
+                loc.east[idx],
+                loc.north[idx],
+                loc.cov[idx],
+                [objs[i]["class"] for i in idx],
+                t.date(),
+                licences,
+                zones,
+                cfg.mining_classes,
+            )
+            for i, r in zip(idx, res, strict=True):
+                verdicts[i] = r
+    out = []
+    taken: set[int] = set()
+    for i, o in enumerate(objs):
+        located = loc is not None and loc.status[i] == "located"
+        unc = None
+        if located and loc is not None and np.isfinite(loc.ellipse[i]).all():
+            e = loc.ellipse[i]
+            unc = {
+                "semi_major_m": float(e[0]),
+                "semi_minor_m": float(e[1]),
+                "azimuth_deg": float(e[2]),
+            }
+        reason = (
+            why
+            if loc is None
+            else (None if located else f"the ray found no ground: {loc.status[i]}")
+        )
+        vd = verdicts[i]
+        det = Detection(
+            camera_id=cam.id,
+            frame_id=frame_id,
+            captured_at=t,
+            cls=o["class"],
+            confidence=o.get("confidence"),
+            bbox=list(o["bbox"]),
+            ground_u=float(uv[i, 0]),
+            ground_v=float(uv[i, 1]),
+            pan=body["ptz"]["pan"],
+            tilt=body["ptz"]["tilt"],
+            zoom=body["ptz"]["zoom"],
+            status="located" if located else "unlocated",
+            reason=reason if not located else vd.reason,
+            latitude=_num(loc.lat[i]) if located and loc is not None else None,
+            longitude=_num(loc.lon[i]) if located and loc is not None else None,
+            height_m=_num(loc.height[i]) if located and loc is not None else None,
+            range_m=_num(loc.range_m[i]) if located and loc is not None else None,
+            uncertainty=unc,
+            relation=vd.relation if vd else "unlocated",
+            mine_id=vd.mine_id if vd else None,
+            zone_id=vd.zone_id if vd else None,
+            distance_m=vd.distance_m if vd else None,
+            p_outside=vd.p_outside if vd else None,
+        )
+        session.add(det)
+        session.flush()
+        lonlat = (det.longitude, det.latitude) if located else None
+        track = find_track(
+            session,
+            v.site if v else None,
+            cam.id,
+            o["class"],
+            o.get("track_id"),
+            t,
+            lonlat,  # type: ignore[arg-type]
+            cfg.rules,
+            taken,
+        )
+        alarm = None
+        if track is not None:
+            taken.add(track.id)
+            det.track_id = track.id
+            alarm = apply(session, track, det, cfg.rules)
+            det.alarm_id = alarm.id if alarm else None
+        item = {
+            "id": det.id,
+            "index": i,
+            "class": det.cls,
+            "status": det.status,
+            "reason": det.reason,
+            "latitude": det.latitude,
+            "longitude": det.longitude,
+            "height_m": det.height_m,
+            "range_m": det.range_m,
+            "relation": det.relation,
+            "mine_id": det.mine_id,
+            "zone_id": det.zone_id,
+            "distance_to_boundary_m": det.distance_m,
+            "uncertainty": unc,
+            "p_outside": det.p_outside,
+            "track_id": det.track_id,
+            "alarm_id": det.alarm_id,
+        }
+        out.append(item)
+        if located:
+            events.publish(session, "detection.located", {"camera_id": cam.id, **item})
+    response = {"camera_id": cam.id, "captured_at": t.isoformat(), "detections": out}
+    if key is not None:
+        session.add(
+            IdempotencyRecord(
+                actor=actor,
+                key=key,
+                body_sha256=body_hash(body),
+                status_code=201,
+                response=response,
+            )
+        )
+    session.flush()
+    return response
