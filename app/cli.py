@@ -50,6 +50,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         workers=args.workers,
         log_level=args.log_level,
         proxy_headers=True,
+        timeout_graceful_shutdown=5,
     )
     return 0
 

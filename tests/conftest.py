@@ -85,6 +85,17 @@ def db_url(request: pytest.FixtureRequest, tmp_path: Path) -> str:
     return url
 
 
+@pytest.fixture
+def pg_url(request: pytest.FixtureRequest) -> str:
+    """A migrated, empty PostgreSQL database (for tests that are about PostgreSQL)."""
+    url = request.getfixturevalue("pg_base_url")
+    if url not in _pg_migrated:
+        upgrade(url)
+        _pg_migrated.add(url)
+    _truncate_pg(url)
+    return url
+
+
 def make_settings(db_url: str, tmp_path: Path, **overrides: object) -> Settings:
     """Settings for a test app on `db_url`."""
     return Settings(

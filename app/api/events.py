@@ -16,6 +16,7 @@ from app.services.events import broker
 router = APIRouter(tags=["events"])
 TYPES = ("alarm.raised", "alarm.updated", "detection.located", "camera.frame")
 KEEPALIVE_S = 15.0
+POLL_S = 1.0
 
 
 @router.get("/events", response_class=StreamingResponse)
@@ -31,14 +32,19 @@ async def stream(
     async def gen() -> AsyncIterator[bytes]:
         try:
             yield b": connected\n\nretry: 2000\n\n"
+            idle = 0.0
             while True:
                 try:
-                    ev = await asyncio.wait_for(queue.get(), KEEPALIVE_S)
+                    ev = await asyncio.wait_for(queue.get(), POLL_S)
                 except TimeoutError:
                     if await request.is_disconnected():
                         return
-                    yield b": keepalive\n\n"
+                    idle += POLL_S
+                    if idle >= KEEPALIVE_S:
+                        idle = 0.0
+                        yield b": keepalive\n\n"
                     continue
+                idle = 0.0
                 if ev["type"] in wanted:
                     data = json.dumps(ev["data"], separators=(",", ":"))
                     yield f"id: {ev['seq']}\nevent: {ev['type']}\ndata: {data}\n\n".encode()
