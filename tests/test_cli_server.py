@@ -5,10 +5,8 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -17,13 +15,7 @@ import pytest
 import yaml
 
 from tests.conftest import ADMIN_KEY, ROOT, SHARED
-
-
-def _free_port() -> int:
-    """An unused TCP port on loopback."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from tests.servers import running_server
 
 
 def _env(db_url: str, tmp_path: Path) -> dict[str, str]:
@@ -53,30 +45,8 @@ def _cli(env: dict[str, str], *args: str, stdin: str | None = None) -> subproces
 def server(db_url: str, tmp_path: Path) -> Iterator[tuple[str, dict[str, str]]]:
     """A real `pitwatch serve` process on a free port."""
     env = _env(db_url, tmp_path)
-    port = _free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "serve", "--port", str(port)],
-        env=env,
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    base = f"http://127.0.0.1:{port}"
-    try:
-        for _ in range(150):
-            try:
-                if httpx.get(f"{base}/api/v1/health", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                time.sleep(0.1)
-        else:
-            proc.kill()
-            pytest.fail(f"server did not start: {proc.communicate()[0]}")
+    with running_server(env) as base:
         yield base, env
-    finally:
-        proc.terminate()
-        proc.wait(timeout=20)
 
 
 def test_serve_migrates_and_cli_creates_user_and_key(server: tuple[str, dict[str, str]]) -> None:

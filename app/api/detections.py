@@ -8,7 +8,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Depends, File, Form, Header, Path, UploadFile
 from fastapi.responses import Response
 from pydantic import AwareDatetime, Field
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy.exc import IntegrityError, OperationalError
 
 from app.api.deps import DB, Ingestor, Reader, get_settings
 from app.api.schemas import In
@@ -72,21 +72,34 @@ def post_detections(
 ) -> dict[str, Any]:
     """Locate, classify, track and store a batch (all or nothing)."""
     data = body.model_dump(by_alias=True)
-    if idempotency_key is not None:
-        first = replay(db, who.actor, idempotency_key, body_hash(data))
-        if first is not None:
-            return first
-    try:
-        out = ingest(db, who.actor, data, idempotency_key, cfg)
-        db.commit()
-    except IntegrityError:
-        # a concurrent request with the same key committed first: answer as it did
-        db.rollback()
-        first = replay(db, who.actor, idempotency_key, body_hash(data)) if idempotency_key else None
-        if first is None:
-            raise
-        return first
-    return out
+    sha = body_hash(data)
+    for attempt in range(RETRIES):
+        if idempotency_key is not None:
+            first = replay(db, who.actor, idempotency_key, sha)
+            if first is not None:
+                return first
+        try:
+            out = ingest(db, who.actor, data, idempotency_key, cfg)
+            db.commit()
+            return out
+        except (IntegrityError, OperationalError) as exc:
+            # a concurrent batch created the same track or key first, or the database
+            # broke a lock cycle: start the unit of work again (it saw nothing of this one)
+            db.rollback()
+            if attempt == RETRIES - 1 or not _retryable(exc):
+                raise
+    raise AssertionError("unreachable")
+
+
+RETRIES = 4
+
+
+def _retryable(exc: Exception) -> bool:
+    """Unique clashes, deadlocks and serialization failures are worth another try."""
+    if isinstance(exc, IntegrityError):
+        return True
+    code = getattr(getattr(exc, "orig", None), "sqlstate", None)
+    return code in ("40P01", "40001") or "database is locked" in str(exc)
 
 
 @router.post("/cameras/{camera_id}/frames", status_code=201)

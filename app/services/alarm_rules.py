@@ -45,72 +45,141 @@ class Rules:
     evidence_window_s: float = 30.0
 
 
-def find_track(
+@dataclass(frozen=True)
+class Want:
+    """What a detection needs of a track."""
+
+    cls: str
+    client_id: str | None
+    lonlat: tuple[float, float] | None
+
+
+def resolve_tracks(
     session: Session,
     site: Site | None,
     camera_id: int,
-    cls: str,
-    client_id: str | None,
+    wants: list[Want],
     t: datetime,
-    lonlat: tuple[float, float] | None,
     rules: Rules,
-    taken: set[int],
-) -> Track | None:
-    """The track a detection belongs to (created when new); None for an unlocated
-    detection without a client track id."""
-    if client_id is not None:
-        tr = session.scalar(
-            select(Track)
-            .where(Track.camera_id == camera_id, Track.client_track_id == client_id)
-            .with_for_update()
+) -> list[Track | None]:
+    """The track of each detection of a batch (two queries; new tracks flushed at once).
+
+    A client id names its (camera, id) track. Otherwise a located detection joins the
+    nearest server track of its class seen within the gates and not already taken by
+    another detection of the batch; an unlocated one without an id gets no track."""
+    ids = sorted({w.client_id for w in wants if w.client_id is not None})
+    named = {
+        tr.client_track_id: tr
+        for tr in (
+            session.scalars(
+                select(Track)
+                .where(Track.camera_id == camera_id, Track.client_track_id.in_(ids))
+                .order_by(Track.id)  # one lock order for every process
+                .with_for_update()
+            )
+            if ids
+            else []
         )
-        return tr or _new_track(session, camera_id, cls, client_id, t)
-    if lonlat is None or site is None:
-        return None
-    since = t - timedelta(seconds=rules.gate_s)
-    cands = [
-        c
-        for c in session.scalars(
-            select(Track).where(
-                Track.camera_id == camera_id,
-                Track.cls == cls,
-                Track.client_track_id.is_(None),
-                Track.last_seen_at >= since,
-                Track.last_latitude.is_not(None),
+    }
+    pool: list[Track] = []
+    if site is not None and any(w.client_id is None and w.lonlat for w in wants):
+        pool = list(
+            session.scalars(
+                select(Track).where(
+                    Track.camera_id == camera_id,
+                    Track.client_track_id.is_(None),
+                    Track.last_seen_at >= t - timedelta(seconds=rules.gate_s),
+                    Track.last_latitude.is_not(None),
+                )
             )
         )
-        if c.id not in taken
-    ]
-    best, best_d = None, rules.gate_m
-    if cands:
-        e0, n0 = site.frame.lonlat_to_enu([lonlat[0]], [lonlat[1]])
-        e, n = site.frame.lonlat_to_enu(
-            [c.last_longitude for c in cands], [c.last_latitude for c in cands]
+    out: list[Track | None] = []
+    taken: set[int] = set()
+    for w in wants:
+        if w.client_id is not None:
+            if w.client_id not in named:
+                named[w.client_id] = _new_track(session, camera_id, w.cls, w.client_id, t)
+            out.append(named[w.client_id])
+            continue
+        if w.lonlat is None or site is None:
+            out.append(None)
+            continue
+        best = _nearest(
+            site, [c for c in pool if c.cls == w.cls and id(c) not in taken], w.lonlat, rules.gate_m
         )
-        for c, ce, cn in zip(cands, e, n, strict=True):
-            d = math.hypot(ce - e0[0], cn - n0[0])
-            if d <= best_d:
-                best, best_d = c, d
-    return best or _new_track(session, camera_id, cls, None, t)
+        if best is None:
+            best = _new_track(session, camera_id, w.cls, None, t)
+        taken.add(id(best))
+        out.append(best)
+    session.flush()
+    return out
+
+
+def _nearest(
+    site: Site, cands: list[Track], lonlat: tuple[float, float], gate_m: float
+) -> Track | None:
+    """The candidate nearest the point within the gate."""
+    if not cands:
+        return None
+    e0, n0 = site.frame.lonlat_to_enu([lonlat[0]], [lonlat[1]])
+    e, n = site.frame.lonlat_to_enu(
+        [c.last_longitude for c in cands], [c.last_latitude for c in cands]
+    )
+    d = [math.hypot(ce - e0[0], cn - n0[0]) for ce, cn in zip(e, n, strict=True)]
+    k = min(range(len(cands)), key=d.__getitem__)
+    return cands[k] if d[k] <= gate_m else None
 
 
 def _new_track(
     session: Session, camera_id: int, cls: str, client_id: str | None, t: datetime
 ) -> Track:
-    """A fresh track."""
+    """A fresh track (flushed with the batch)."""
     tr = Track(
-        camera_id=camera_id, client_track_id=client_id, cls=cls, first_seen_at=t, last_seen_at=t
+        camera_id=camera_id,
+        client_track_id=client_id,
+        cls=cls,
+        first_seen_at=t,
+        last_seen_at=t,
+        detection_count=0,
+        streak_count=0,
+        last_latitude=None,
+        last_longitude=None,
+        streak_key=None,
+        streak_started_at=None,
     )
     session.add(tr)
-    session.flush()
     return tr
 
 
-def _open_episodes(session: Session, track: Track) -> list[Alarm]:
-    """The track's alarms whose episode has not ended."""
-    return list(
-        session.scalars(select(Alarm).where(Alarm.track_id == track.id, Alarm.ended_at.is_(None)))
-    )
+class RuleState:
+    """What the rules need across one batch: open episodes of its tracks, mine settings."""
+
+    def __init__(self, session: Session, tracks: list[Track | None], rules: Rules) -> None:
+        self.session = session
+        self.rules = rules
+        ids = sorted({tr.id for tr in tracks if tr is not None})
+        self.episodes: dict[int, list[Alarm]] = {i: [] for i in ids}
+        if ids:
+            for a in session.scalars(
+                select(Alarm).where(Alarm.track_id.in_(ids), Alarm.ended_at.is_(None))
+            ):
+                self.episodes[a.track_id].append(a)
+        self._mines: dict[int, tuple[int, float]] = {}
+
+    def thresholds(self, mine_id: int | None) -> tuple[int, float]:
+        """(inertia, min_dwell_s): the mine's own when set."""
+        if mine_id is None:
+            return self.rules.inertia, self.rules.min_dwell_s
+        if mine_id not in self._mines:
+            m = self.session.get(Mine, mine_id)
+            inertia = m.alarm_inertia if m and m.alarm_inertia is not None else self.rules.inertia
+            dwell = (
+                m.alarm_min_dwell_s
+                if m and m.alarm_min_dwell_s is not None
+                else self.rules.min_dwell_s
+            )
+            self._mines[mine_id] = (inertia, dwell)
+        return self._mines[mine_id]
 
 
 def _end(session: Session, alarm: Alarm, at: datetime, reason: str) -> None:
@@ -152,30 +221,21 @@ def alarm_event(a: Alarm) -> dict[str, Any]:
     }
 
 
-def _thresholds(session: Session, mine_id: int | None, rules: Rules) -> tuple[int, float]:
-    """(inertia, min_dwell_s): the mine's own when set."""
-    mine = session.get(Mine, mine_id) if mine_id else None
-    inertia = mine.alarm_inertia if mine and mine.alarm_inertia is not None else rules.inertia
-    dwell = (
-        mine.alarm_min_dwell_s if mine and mine.alarm_min_dwell_s is not None else rules.min_dwell_s
-    )
-    return inertia, dwell
-
-
-def apply(session: Session, track: Track, det: Detection, rules: Rules) -> Alarm | None:
-    """Update the track with a stored detection; open or update an alarm. Returns the
-    alarm the detection belongs to, if any."""
+def apply(st: RuleState, track: Track, det: Detection) -> Alarm | None:
+    """Update the track with a detection; open or update an alarm. Returns the alarm the
+    detection belongs to, if any."""
+    session, rules = st.session, st.rules
     t = det.captured_at
     if t >= track.last_seen_at or track.detection_count == 0:
         track.last_seen_at = t
         if det.latitude is not None:
             track.last_latitude, track.last_longitude = det.latitude, det.longitude
     track.detection_count += 1
-    episodes = _open_episodes(session, track)
+    episodes = st.episodes.setdefault(track.id, [])
     for a in episodes:
         if (t - a.last_seen_at).total_seconds() > rules.episode_timeout_s:
             _end(session, a, a.last_seen_at + timedelta(seconds=rules.episode_timeout_s), "unseen")
-    episodes = [a for a in episodes if a.ended_at is None]
+    episodes[:] = [a for a in episodes if a.ended_at is None]
     rel = det.relation
     if rel not in ALARMING:
         track.streak_key, track.streak_count, track.streak_started_at = None, 0, None
@@ -199,11 +259,13 @@ def apply(session: Session, track: Track, det: Detection, rules: Rules) -> Alarm
         _update(current, det)
         events.publish(session, "alarm.updated", alarm_event(current))
         return current
-    inertia, dwell = _thresholds(session, det.mine_id, rules)
+    inertia, dwell = st.thresholds(det.mine_id)
     held = (t - (track.streak_started_at or t)).total_seconds()
     if track.streak_count < inertia or held < dwell:
         return None
-    return _open(session, track, det, rules)
+    alarm = _open(session, track, det, rules)
+    episodes.append(alarm)
+    return alarm
 
 
 def _update(a: Alarm, det: Detection) -> None:
@@ -219,6 +281,8 @@ def _update(a: Alarm, det: Detection) -> None:
 
 def _open(session: Session, track: Track, det: Detection, rules: Rules) -> Alarm:
     """Open an alarm for the streak, link its earlier detections, keep evidence."""
+    session.add(det)
+    session.flush()  # the opening detection gets its id
     frame = session.get(Frame, det.frame_id) if det.frame_id else None
     frame = frame or nearest_frame(session, det.camera_id, det.captured_at, rules.evidence_window_s)
     if frame is not None:

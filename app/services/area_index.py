@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import threading
 from collections import OrderedDict
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -24,7 +25,7 @@ from app.geo.relations import Area
 from app.geo.spatial import Site
 
 _lock = threading.Lock()
-_trees: dict[str, tuple[Any, shapely.STRtree, list[int]]] = {}
+_tables: dict[str, Any] = {}
 _prepared: OrderedDict[tuple[Any, ...], Area] = OrderedDict()
 
 
@@ -34,37 +35,48 @@ def rings_of(geojson: dict[str, Any]) -> list[np.ndarray]:
     return [np.asarray(r, float) for p in polys for r in p]
 
 
-def _tree(session: Session, model: type, geom_attr: str) -> tuple[shapely.STRtree, list[int]]:
-    """The bounding-box tree of one table, rebuilt when its rows change."""
-    gen = session.execute(select(func.count(model.id), func.max(model.updated_at))).one()
+@dataclass(frozen=True)
+class _Table:
+    """One table's areas at one generation: rows by id and a tree of their boxes."""
+
+    gen: tuple[Any, ...]
+    rows: dict[int, dict[str, Any]]
+    ids: list[int]
+    tree: shapely.STRtree
+
+
+def _table(session: Session, model: type, geom_attr: str, cols: tuple[str, ...]) -> _Table:
+    """Every area of a table (cached until its row count or newest update changes)."""
+    gen = tuple(session.execute(select(func.count(model.id), func.max(model.updated_at))).one())
     key = model.__tablename__
     with _lock:
-        hit = _trees.get(key)
-        if hit and hit[0] == tuple(gen):
-            return hit[1], hit[2]
-    rows = session.execute(select(model.id, getattr(model, geom_attr))).all()
+        hit = _tables.get(key)
+        if hit and hit.gen == gen:
+            return hit
+    names = ("id", "updated_at", geom_attr, *cols)
+    rows = {
+        r[0]: dict(zip(names, r, strict=True))
+        for r in session.execute(select(*(getattr(model, n) for n in names)))
+    }
+    ids = list(rows)
     boxes = []
-    for _, gj in rows:
-        allv = np.concatenate(rings_of(gj))
+    for i in ids:
+        allv = np.concatenate(rings_of(rows[i][geom_attr]))
         boxes.append(shapely.box(*allv.min(axis=0), *allv.max(axis=0)))
-    tree = shapely.STRtree(boxes)
-    ids = [r[0] for r in rows]
+    table = _Table(gen, rows, ids, shapely.STRtree(boxes))
     with _lock:
-        _trees[key] = (tuple(gen), tree, ids)
-    return tree, ids
+        _tables[key] = table
+    return table
 
 
-def _near_ids(
-    session: Session, model: type, attr: str, lon: np.ndarray, lat: np.ndarray, pad_m: float
-) -> list[int]:
+def _near(table: _Table, lon: np.ndarray, lat: np.ndarray, pad_m: float) -> list[int]:
     """Ids of the areas whose bounding box is within pad_m of the points' envelope."""
-    tree, ids = _tree(session, model, attr)
-    if not ids or not len(lon):
+    if not table.ids or not len(lon):
         return []
     dlat = pad_m / 111_320.0
     dlon = dlat / max(math.cos(math.radians(float(np.mean(lat)))), 0.01)
     env = shapely.box(lon.min() - dlon, lat.min() - dlat, lon.max() + dlon, lat.max() + dlat)
-    return sorted(ids[i] for i in tree.query(env))
+    return sorted(table.ids[i] for i in table.tree.query(env))
 
 
 def _prepare(site: Site, key: tuple[Any, ...], gj: dict[str, Any], **kw: Any) -> Area:
@@ -85,6 +97,9 @@ def _prepare(site: Site, key: tuple[Any, ...], gj: dict[str, Any], **kw: Any) ->
     return area
 
 
+_MINE_COLS = ("valid_from", "valid_to", "warning_band_m", "cross_border_radius_m")
+
+
 def areas_near(
     session: Session, site: Site, cam: Camera, lon: np.ndarray, lat: np.ndarray
 ) -> tuple[list[Area], list[Area]]:
@@ -92,29 +107,24 @@ def areas_near(
     pad = max([m.cross_border_radius_m for m in cam.mines] + [500.0]) + 100.0
     frame_key = (site.frame.lat, site.frame.lon)
     monitored = {m.id for m in cam.mines}
-    lic_ids = _near_ids(session, Mine, "licensed_area", lon, lat, pad)
+    mines = _table(session, Mine, "licensed_area", _MINE_COLS)
     licences = []
-    for m in session.scalars(select(Mine).where(Mine.id.in_(lic_ids))) if lic_ids else []:
+    for i in _near(mines, lon, lat, pad):
+        m = mines.rows[i]
         licences.append(
             _prepare(
                 site,
-                (*frame_key, "mine", m.id, m.updated_at, m.id in monitored),
-                m.licensed_area,
-                id=m.id,
-                valid_from=m.valid_from,
-                valid_to=m.valid_to,
-                warning_band_m=m.warning_band_m,
-                cross_border_radius_m=m.cross_border_radius_m,
-                monitored=m.id in monitored,
+                (*frame_key, "mine", i, m["updated_at"], i in monitored),
+                m["licensed_area"],
+                id=i,
+                monitored=i in monitored,
+                **{c: m[c] for c in _MINE_COLS},
             )
         )
-    zone_ids = _near_ids(session, RestrictedZone, "area", lon, lat, 100.0)
-    zones = [
-        _prepare(site, (*frame_key, "zone", z.id, z.updated_at), z.area, id=z.id)
-        for z in (
-            session.scalars(select(RestrictedZone).where(RestrictedZone.id.in_(zone_ids)))
-            if zone_ids
-            else []
+    zones = _table(session, RestrictedZone, "area", ())
+    return licences, [
+        _prepare(
+            site, (*frame_key, "zone", i, zones.rows[i]["updated_at"]), zones.rows[i]["area"], id=i
         )
+        for i in _near(zones, lon, lat, 100.0)
     ]
-    return licences, zones

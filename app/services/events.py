@@ -85,8 +85,10 @@ def _notify(session: Session) -> None:
     evs = session.info.get(_KEY)
     if not evs or session.get_bind().dialect.name != "postgresql":
         return
-    for ev in evs:
-        session.execute(text("SELECT pg_notify(:c, :p)"), {"c": CHANNEL, "p": json.dumps(ev)})
+    session.execute(
+        text("SELECT pg_notify(:c, p) FROM unnest(CAST(:ps AS text[])) AS p"),
+        {"c": CHANNEL, "ps": [json.dumps(ev) for ev in evs]},
+    )
     session.info[_KEY] = []
 
 

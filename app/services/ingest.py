@@ -11,16 +11,27 @@ from typing import Any
 import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
+from sqlalchemy.orm.attributes import flag_modified
 
-from app.db.ingest_models import Detection, Frame, IdempotencyRecord
+from app.db.ingest_models import Detection, Frame, IdempotencyRecord, Track
 from app.errors import ConflictError, InvalidError
-from app.geo.relations import classify
+from app.geo.relations import Verdict, classify
 from app.geo.spatial import Located, locate
 from app.services import events
-from app.services.alarm_rules import Rules, apply, end_stale, find_track
+from app.services.alarm_rules import Rules, RuleState, Want, apply, end_stale, resolve_tracks
 from app.services.area_index import areas_near
 from app.services.cameras import get_camera
 from app.services.spatial import View, view
+
+TRACK_STATE = (
+    "last_seen_at",
+    "last_latitude",
+    "last_longitude",
+    "detection_count",
+    "streak_key",
+    "streak_count",
+    "streak_started_at",
+)
 
 
 @dataclass(frozen=True)
@@ -93,6 +104,83 @@ def _num(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
 
 
+def _detection(
+    camera_id: int,
+    frame_id: str | None,
+    t: datetime,
+    ptz: dict[str, float],
+    o: dict[str, Any],
+    uv: np.ndarray,
+    loc: Located | None,
+    i: int,
+    why: str | None,
+    vd: Verdict | None,
+    track: Track | None,
+) -> Detection:
+    """The row of one object."""
+    located = loc is not None and loc.status[i] == "located"
+    unc = None
+    if located and loc is not None and np.isfinite(loc.ellipse[i]).all():
+        e = loc.ellipse[i]
+        unc = {"semi_major_m": float(e[0]), "semi_minor_m": float(e[1]), "azimuth_deg": float(e[2])}
+    if loc is None:
+        reason = why
+    elif not located:
+        reason = f"the ray found no ground: {loc.status[i]}"
+    else:
+        reason = vd.reason if vd else None
+    val = (lambda a: _num(a[i])) if located and loc is not None else (lambda a: None)
+    return Detection(
+        camera_id=camera_id,
+        frame_id=frame_id,
+        captured_at=t,
+        cls=o["class"],
+        confidence=o.get("confidence"),
+        bbox=list(o["bbox"]),
+        ground_u=float(uv[0]),
+        ground_v=float(uv[1]),
+        pan=ptz["pan"],
+        tilt=ptz["tilt"],
+        zoom=ptz["zoom"],
+        status="located" if located else "unlocated",
+        reason=reason,
+        latitude=val(loc.lat) if loc else None,
+        longitude=val(loc.lon) if loc else None,
+        height_m=val(loc.height) if loc else None,
+        range_m=val(loc.range_m) if loc else None,
+        uncertainty=unc,
+        relation=vd.relation if vd else "unlocated",
+        mine_id=vd.mine_id if vd else None,
+        zone_id=vd.zone_id if vd else None,
+        distance_m=vd.distance_m if vd else None,
+        p_outside=vd.p_outside if vd else None,
+        track_id=track.id if track else None,
+    )
+
+
+def _item(i: int, det: Detection) -> dict[str, Any]:
+    """The response entry of one stored detection."""
+    return {
+        "id": det.id,
+        "index": i,
+        "class": det.cls,
+        "status": det.status,
+        "reason": det.reason,
+        "latitude": det.latitude,
+        "longitude": det.longitude,
+        "height_m": det.height_m,
+        "range_m": det.range_m,
+        "relation": det.relation,
+        "mine_id": det.mine_id,
+        "zone_id": det.zone_id,
+        "distance_to_boundary_m": det.distance_m,
+        "uncertainty": det.uncertainty,
+        "p_outside": det.p_outside,
+        "track_id": det.track_id,
+        "alarm_id": det.alarm_id,
+    }
+
+
 def ingest(
     session: Session, actor: str, body: dict[str, Any], key: str | None, cfg: IngestConfig
 ) -> dict[str, Any]:
@@ -132,90 +220,36 @@ def ingest(
             )
             for i, r in zip(idx, res, strict=True):
                 verdicts[i] = r
-    out = []
-    taken: set[int] = set()
-    for i, o in enumerate(objs):
-        located = loc is not None and loc.status[i] == "located"
-        unc = None
-        if located and loc is not None and np.isfinite(loc.ellipse[i]).all():
-            e = loc.ellipse[i]
-            unc = {
-                "semi_major_m": float(e[0]),
-                "semi_minor_m": float(e[1]),
-                "azimuth_deg": float(e[2]),
-            }
-        reason = (
-            why
-            if loc is None
-            else (None if located else f"the ray found no ground: {loc.status[i]}")
-        )
-        vd = verdicts[i]
-        det = Detection(
-            camera_id=cam.id,
-            frame_id=frame_id,
-            captured_at=t,
-            cls=o["class"],
-            confidence=o.get("confidence"),
-            bbox=list(o["bbox"]),
-            ground_u=float(uv[i, 0]),
-            ground_v=float(uv[i, 1]),
-            pan=body["ptz"]["pan"],
-            tilt=body["ptz"]["tilt"],
-            zoom=body["ptz"]["zoom"],
-            status="located" if located else "unlocated",
-            reason=reason if not located else vd.reason,
-            latitude=_num(loc.lat[i]) if located and loc is not None else None,
-            longitude=_num(loc.lon[i]) if located and loc is not None else None,
-            height_m=_num(loc.height[i]) if located and loc is not None else None,
-            range_m=_num(loc.range_m[i]) if located and loc is not None else None,
-            uncertainty=unc,
-            relation=vd.relation if vd else "unlocated",
-            mine_id=vd.mine_id if vd else None,
-            zone_id=vd.zone_id if vd else None,
-            distance_m=vd.distance_m if vd else None,
-            p_outside=vd.p_outside if vd else None,
-        )
-        session.add(det)
-        session.flush()
-        lonlat = (det.longitude, det.latitude) if located else None
-        track = find_track(
-            session,
-            v.site if v else None,
-            cam.id,
+    located_mask = [loc is not None and loc.status[i] == "located" for i in range(len(objs))]
+    wants = [
+        Want(
             o["class"],
             o.get("track_id"),
-            t,
-            lonlat,  # type: ignore[arg-type]
-            cfg.rules,
-            taken,
+            (float(loc.lon[i]), float(loc.lat[i])) if located_mask[i] and loc is not None else None,
         )
-        alarm = None
-        if track is not None:
-            taken.add(track.id)
-            det.track_id = track.id
-            alarm = apply(session, track, det, cfg.rules)
-            det.alarm_id = alarm.id if alarm else None
-        item = {
-            "id": det.id,
-            "index": i,
-            "class": det.cls,
-            "status": det.status,
-            "reason": det.reason,
-            "latitude": det.latitude,
-            "longitude": det.longitude,
-            "height_m": det.height_m,
-            "range_m": det.range_m,
-            "relation": det.relation,
-            "mine_id": det.mine_id,
-            "zone_id": det.zone_id,
-            "distance_to_boundary_m": det.distance_m,
-            "uncertainty": unc,
-            "p_outside": det.p_outside,
-            "track_id": det.track_id,
-            "alarm_id": det.alarm_id,
-        }
-        out.append(item)
-        if located:
+        for i, o in enumerate(objs)
+    ]
+    tracks = resolve_tracks(session, v.site if v else None, cam.id, wants, t, cfg.rules)
+    dets = [
+        _detection(cam.id, frame_id, t, body["ptz"], o, uv[i], loc, i, why, verdicts[i], tracks[i])
+        for i, o in enumerate(objs)
+    ]
+    state = RuleState(session, tracks, cfg.rules)
+    with session.no_autoflush:
+        for det, track in zip(dets, tracks, strict=True):
+            if track is not None:
+                alarm = apply(state, track, det)
+                det.alarm_id = alarm.id if alarm else None
+        # the same columns for every track: the flush sends one executemany, not one
+        # UPDATE per track
+        for tr in {id(t): t for t in tracks if t is not None}.values():
+            for f in TRACK_STATE:
+                flag_modified(tr, f)
+    session.add_all(dets)  # inserted with their track and alarm ids in one statement
+    session.flush()
+    out = [_item(i, d) for i, d in enumerate(dets)]
+    for item in out:
+        if item["status"] == "located":
             events.publish(session, "detection.located", {"camera_id": cam.id, **item})
     response = {"camera_id": cam.id, "captured_at": t.isoformat(), "detections": out}
     if key is not None:
