@@ -28,6 +28,7 @@ from app.db.models import Mine
 from app.geo.relations import ALARMING
 from app.geo.spatial import Site
 from app.services import events
+from app.services.det_rows import DetRow, insert_rows
 from app.services.frames import nearest_frame
 
 SYSTEM = "system"
@@ -221,7 +222,7 @@ def alarm_event(a: Alarm) -> dict[str, Any]:
     }
 
 
-def apply(st: RuleState, track: Track, det: Detection) -> Alarm | None:
+def apply(st: RuleState, track: Track, det: DetRow) -> Alarm | None:
     """Update the track with a detection; open or update an alarm. Returns the alarm the
     detection belongs to, if any."""
     session, rules = st.session, st.rules
@@ -268,7 +269,7 @@ def apply(st: RuleState, track: Track, det: Detection) -> Alarm | None:
     return alarm
 
 
-def _update(a: Alarm, det: Detection) -> None:
+def _update(a: Alarm, det: DetRow) -> None:
     """Fold a detection into its alarm."""
     if det.captured_at >= a.last_seen_at:
         a.last_seen_at = det.captured_at
@@ -279,10 +280,8 @@ def _update(a: Alarm, det: Detection) -> None:
         a.max_distance_outside_m = max(a.max_distance_outside_m or 0.0, det.distance_m)
 
 
-def _open(session: Session, track: Track, det: Detection, rules: Rules) -> Alarm:
+def _open(session: Session, track: Track, det: DetRow, rules: Rules) -> Alarm:
     """Open an alarm for the streak, link its earlier detections, keep evidence."""
-    session.add(det)
-    session.flush()  # the opening detection gets its id
     frame = session.get(Frame, det.frame_id) if det.frame_id else None
     frame = frame or nearest_frame(session, det.camera_id, det.captured_at, rules.evidence_window_s)
     if frame is not None:
@@ -300,7 +299,6 @@ def _open(session: Session, track: Track, det: Detection, rules: Rules) -> Alarm
         latitude=det.latitude,
         longitude=det.longitude,
         uncertainty=det.uncertainty,
-        opening_detection_id=det.id,
         evidence_frame_id=frame.id if frame else None,
     )
     session.add(a)
@@ -314,10 +312,12 @@ def _open(session: Session, track: Track, det: Detection, rules: Rules) -> Alarm
             Detection.mine_id == det.mine_id,
             Detection.zone_id == det.zone_id,
             Detection.captured_at >= track.streak_started_at,
-            Detection.id != det.id,
         )
         .values(alarm_id=a.id)
     )
+    det.alarm_id = a.id
+    insert_rows(session, [det])  # the opening detection, now, to name it
+    a.opening_detection_id = det.id
     a.detection_count = int(earlier.rowcount or 0)
     _update(a, det)
     audit.record(

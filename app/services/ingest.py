@@ -13,7 +13,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 from sqlalchemy.orm.attributes import flag_modified
 
-from app.db.ingest_models import Detection, Frame, IdempotencyRecord, Track
+from app.db.ingest_models import Frame, IdempotencyRecord, Track
 from app.errors import ConflictError, InvalidError
 from app.geo.relations import Verdict, classify
 from app.geo.spatial import Located, locate
@@ -21,6 +21,7 @@ from app.services import events
 from app.services.alarm_rules import Rules, RuleState, Want, apply, end_stale, resolve_tracks
 from app.services.area_index import areas_near
 from app.services.cameras import get_camera
+from app.services.det_rows import DetRow, insert_rows
 from app.services.spatial import View, view
 
 TRACK_STATE = (
@@ -116,7 +117,7 @@ def _detection(
     why: str | None,
     vd: Verdict | None,
     track: Track | None,
-) -> Detection:
+) -> DetRow:
     """The row of one object."""
     located = loc is not None and loc.status[i] == "located"
     unc = None
@@ -130,7 +131,7 @@ def _detection(
     else:
         reason = vd.reason if vd else None
     val = (lambda a: _num(a[i])) if located and loc is not None else (lambda a: None)
-    return Detection(
+    return DetRow(
         camera_id=camera_id,
         frame_id=frame_id,
         captured_at=t,
@@ -158,7 +159,7 @@ def _detection(
     )
 
 
-def _item(i: int, det: Detection) -> dict[str, Any]:
+def _item(i: int, det: DetRow) -> dict[str, Any]:
     """The response entry of one stored detection."""
     return {
         "id": det.id,
@@ -245,8 +246,8 @@ def ingest(
         for tr in {id(t): t for t in tracks if t is not None}.values():
             for f in TRACK_STATE:
                 flag_modified(tr, f)
-    session.add_all(dets)  # inserted with their track and alarm ids in one statement
     session.flush()
+    insert_rows(session, [d for d in dets if d.id is None])  # one statement, ids included
     out = [_item(i, d) for i, d in enumerate(dets)]
     for item in out:
         if item["status"] == "located":
