@@ -227,3 +227,32 @@ def test_list_filters_pagination_exports_and_stats(client: TestClient) -> None:
     assert by[None]["total"] == 2
     assert client.get("/api/v1/alarms/999", headers=ADMIN).status_code == 404
     assert client.get(f"/api/v1/alarms/{aid}/evidence.jpg", headers=ADMIN).status_code == 404
+
+
+def test_evidence_frames_never_expire(db_url: str, tmp_path: Path) -> None:
+    """With a 60 s frame lifetime, the alarm's evidence frame outlives later frames."""
+    app = create_app(
+        make_settings(db_url, tmp_path, frame_ttl_s=60, alarm_inertia=1, alarm_min_dwell_s=0)
+    )
+    with TestClient(app) as client:
+        s = make_site(client)
+        t = t0()
+        first = post_frame(client, s, t)
+        obj = {"class": "excavator", "bbox": box(s.px["far"]), "track_id": "e"}
+        alarm_id = _post(client, batch(s, [obj], t + timedelta(seconds=2)))[0]["alarm_id"]
+        assert (
+            client.get(f"/api/v1/alarms/{alarm_id}", headers=ADMIN).json()["alarm"][
+                "evidence_frame_id"
+            ]
+            == first
+        )
+        second = post_frame(client, s, t + timedelta(seconds=120))
+        third = post_frame(client, s, t + timedelta(seconds=240))
+        status = {
+            f: client.get(f"/api/v1/frames/{f}.jpg", headers=ADMIN).status_code
+            for f in (first, second, third)
+        }
+        assert status == {first: 200, second: 404, third: 200}
+        assert (
+            client.get(f"/api/v1/alarms/{alarm_id}/evidence.jpg", headers=ADMIN).status_code == 200
+        )

@@ -67,6 +67,10 @@ class DetectionOut(Out):
     p_outside: float | None
     uncertainty: dict[str, Any] | None
     frame_id: str | None
+    camera_id: int
+    track_id: int | None
+    alarm_id: int | None
+    zone_id: int | None
 
 
 class AuditOut(Out):

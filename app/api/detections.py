@@ -5,15 +5,19 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, File, Form, Header, Path, UploadFile
+from fastapi import APIRouter, Depends, File, Form, Header, Path, Query, UploadFile
 from fastapi.responses import Response
 from pydantic import AwareDatetime, Field
+from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError, OperationalError
 
-from app.api.deps import DB, Ingestor, Reader, get_settings
+from app.api.alarms import DetectionOut
+from app.api.deps import DB, Ingestor, Paging, Reader, get_settings
 from app.api.schemas import In
 from app.api.spatial import Ptz
 from app.config import Settings
+from app.db.ingest_models import Detection
+from app.db.pagination import paginate
 from app.errors import InvalidError
 from app.services import frames as frame_service
 from app.services.alarm_rules import Rules
@@ -100,6 +104,30 @@ def _retryable(exc: Exception) -> bool:
         return True
     code = getattr(getattr(exc, "orig", None), "sqlstate", None)
     return code in ("40P01", "40001") or "database is locked" in str(exc)
+
+
+@router.get("/detections")
+def list_detections(
+    db: DB,
+    _: Reader,
+    page: Paging,
+    camera_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
+    relation: Annotated[str | None, Query(max_length=24)] = None,
+    since: Annotated[AwareDatetime | None, Query(description="captured at or after")] = None,
+) -> dict[str, Any]:
+    """Stored detections, newest first (for the map's recent positions)."""
+    stmt = select(Detection)
+    if camera_id is not None:
+        stmt = stmt.where(Detection.camera_id == camera_id)
+    if relation is not None:
+        stmt = stmt.where(Detection.relation == relation)
+    if since is not None:
+        stmt = stmt.where(Detection.captured_at >= since)
+    rows, nxt = paginate(db, stmt, Detection.id, page.cursor, page.limit, descending=True)
+    return {
+        "items": [DetectionOut.model_validate(r).model_dump(by_alias=True) for r in rows],
+        "next_cursor": nxt,
+    }
 
 
 @router.post("/cameras/{camera_id}/frames", status_code=201)
