@@ -6,7 +6,7 @@ from datetime import datetime
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, File, Form, Header, Path, Query, UploadFile
-from fastapi.responses import Response
+from fastapi.responses import JSONResponse, Response
 from pydantic import AwareDatetime, Field
 from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError, OperationalError
@@ -73,7 +73,7 @@ def post_detections(
     who: Ingestor,
     cfg: Annotated[IngestConfig, Depends(ingest_config)],
     idempotency_key: Annotated[str | None, Header(min_length=1, max_length=200)] = None,
-) -> dict[str, Any]:
+) -> JSONResponse:
     """Locate, classify, track and store a batch (all or nothing)."""
     data = body.model_dump(by_alias=True)
     sha = body_hash(data)
@@ -81,11 +81,11 @@ def post_detections(
         if idempotency_key is not None:
             first = replay(db, who.actor, idempotency_key, sha)
             if first is not None:
-                return first
+                return JSONResponse(first, status_code=201)
         try:
             out = ingest(db, who.actor, data, idempotency_key, cfg)
             db.commit()
-            return out
+            return JSONResponse(out, status_code=201)  # plain JSON types: no re-encoding
         except (IntegrityError, OperationalError) as exc:
             # a concurrent batch created the same track or key first, or the database
             # broke a lock cycle: start the unit of work again (it saw nothing of this one)
