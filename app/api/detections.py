@@ -76,7 +76,7 @@ def post_detections(
 ) -> JSONResponse:
     """Locate, classify, track and store a batch (all or nothing)."""
     data = body.model_dump(by_alias=True)
-    sha = body_hash(data)
+    sha = body_hash(data) if idempotency_key is not None else ""
     for attempt in range(RETRIES):
         if idempotency_key is not None:
             first = replay(db, who.actor, idempotency_key, sha)

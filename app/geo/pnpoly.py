@@ -93,11 +93,17 @@ def _inside_many(
     return out
 
 
+# small point sets run faster without the thread pool's start-up
+PARALLEL_MIN = 5000
+_inside_serial = numba.njit(cache=True)(_inside_many.py_func)
+
+
 def contains(rings: Rings, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Boolean mask of the points inside the (multi)polygon."""
     x = np.ascontiguousarray(x, np.float64)
     y = np.ascontiguousarray(y, np.float64)
-    return _inside_many(x, y, rings.xs, rings.ys, rings.starts, *rings.bbox)
+    kernel = _inside_many if len(x) >= PARALLEL_MIN else _inside_serial
+    return kernel(x, y, rings.xs, rings.ys, rings.starts, *rings.bbox)
 
 
 @numba.njit(parallel=True, cache=True)
@@ -128,11 +134,15 @@ def _nearest_many(
     return out
 
 
+_nearest_serial = numba.njit(cache=True)(_nearest_many.py_func)
+
+
 def signed_distance(rings: Rings, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Signed distance to the boundary (positive outside) and the nearest boundary points
     (n, 2), in the rings' own units (use a metric frame for metres)."""
     x = np.ascontiguousarray(x, np.float64)
     y = np.ascontiguousarray(y, np.float64)
-    near = _nearest_many(x, y, rings.xs, rings.ys, rings.starts)
-    inside = _inside_many(x, y, rings.xs, rings.ys, rings.starts, *rings.bbox)
+    nearest = _nearest_many if len(x) >= PARALLEL_MIN else _nearest_serial
+    near = nearest(x, y, rings.xs, rings.ys, rings.starts)
+    inside = contains(rings, x, y)
     return np.where(inside, -near[:, 0], near[:, 0]), near[:, 1:]

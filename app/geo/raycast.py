@@ -314,6 +314,11 @@ class CastResult:
     rise: np.ndarray  # s: metres up per horizontal metre
 
 
+# small batches (a detection batch, an overlay) run faster without the thread pool's start-up
+PARALLEL_MIN = 2000
+_cast_many_serial = numba.njit(cache=True)(_cast_many.py_func)
+
+
 def cast_rays(
     terrain: Terrain,
     frame: LocalFrame,
@@ -334,7 +339,8 @@ def cast_rays(
     dmax = np.broadcast_to(np.asarray(max_range_m, np.float64), (len(dirs),)).copy()
     out = np.full((len(dirs), 6), np.nan)
     seg = float(min(frame.spacing / 2.0, 16.0 * terrain.cell_m))
-    _cast_many(
+    kernel = _cast_many if len(dirs) >= PARALLEL_MIN else _cast_many_serial
+    kernel(
         terrain.heights,
         terrain.pyr,
         terrain.pyr_off,
