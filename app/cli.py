@@ -144,6 +144,34 @@ def cmd_calibrate_intrinsics(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_worker(args: argparse.Namespace) -> int:
+    """Deliver webhooks until stopped (SIGTERM or Ctrl-C)."""
+    import os
+    import signal
+    import threading
+
+    from app.db.engine import make_engine, make_session_factory
+    from app.services import outbox
+    from app.services.delivery import from_settings
+
+    settings = get_settings()
+    cmd_migrate(args)
+    outbox.configure(settings.public_url or f"http://{settings.host}:{settings.port}")
+    factory = make_session_factory(make_engine(settings.resolved_database_url()))
+    stop = threading.Event()
+
+    def _stop(*_: object) -> None:
+        stop.set()
+        outbox.WAKE.set()
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    name = args.name or f"worker-{os.getpid()}"
+    print(f"PitWatch delivery worker {name} running", flush=True)
+    from_settings(factory, settings, name).run(stop, settings.webhook_poll_s)
+    return 0
+
+
 def _redact(url: str) -> str:
     """A URL with any password hidden."""
     if "@" in url and "://" in url:
@@ -179,6 +207,9 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("name")
     k.add_argument("--scopes", required=True, help="comma-separated: ingest,read,operate,admin")
     k.set_defaults(func=cmd_create_api_key)
+    w = sub.add_parser("worker", help="deliver webhooks (for deployments with separate workers)")
+    w.add_argument("--name", help="worker name in the delivery log")
+    w.set_defaults(func=cmd_worker)
     c = sub.add_parser(
         "calibrate-intrinsics", help="Zhang's method on calibration images (writes JSON)"
     )

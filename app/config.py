@@ -50,6 +50,25 @@ class Settings(BaseSettings):
     evidence_window_s: float = Field(default=30.0, ge=0, description="frame-to-detection gap")
     max_future_s: float = Field(default=300.0, ge=0, description="captured_at ahead of now")
 
+    # webhooks (DESIGN.md §8)
+    run_worker: bool = Field(default=True, description="deliver webhooks inside serve")
+    webhook_allow_private: bool = Field(
+        default=False, description="allow webhook URLs on loopback, link-local, private nets"
+    )
+    webhook_poll_s: float = Field(default=1.0, gt=0, le=60)
+    webhook_timeout_s: float = Field(default=15.0, gt=0, le=120)
+    webhook_retry_schedule_s: str | None = Field(
+        default=None, description="comma-separated delays before each attempt (tests)"
+    )
+    camera_offline_s: float = Field(default=600.0, gt=0, description="silent: camera.offline")
+    public_url: str | None = Field(default=None, description="base URL in webhook links")
+
+    def retry_schedule(self) -> tuple[float, ...] | None:
+        """The configured retry delays, if any."""
+        if not self.webhook_retry_schedule_s:
+            return None
+        return tuple(float(x) for x in self.webhook_retry_schedule_s.split(","))
+
     def mining_class_set(self) -> frozenset[str]:
         """The classes that count as mining equipment."""
         return frozenset(c.strip() for c in self.mining_classes.split(",") if c.strip())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -23,13 +24,15 @@ from app.api import (
     errors,
     mines,
     spatial,
+    webhooks,
     zones,
 )
 from app.api import events as events_api
 from app.api.limits import BodyLimitMiddleware
 from app.config import Settings, get_settings
 from app.db.engine import make_engine, make_session_factory
-from app.services import events
+from app.services import events, outbox
+from app.services.delivery import start_worker
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 
@@ -46,7 +49,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             listener = events.PgListener(events.pg_dsn(engine.url.render_as_string(False)))
             listener.start()
             listener.ready.wait(5)
+        worker = None
+        if settings.run_worker:
+            worker = start_worker(app.state.session_factory, settings, f"serve-{os.getpid()}")
         yield
+        if worker:
+            worker[1].set()
+            outbox.WAKE.set()
+            worker[0].join(timeout=20)
         if listener:
             listener.stop()
         engine.dispose()
@@ -59,6 +69,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         "tower cameras. Authenticate with `Authorization: Bearer <key>`.",
     )
     app.state.settings = settings
+    outbox.configure(settings.public_url or f"http://{settings.host}:{settings.port}")
     app.state.engine = engine
     app.state.session_factory = make_session_factory(engine)
     errors.install(app)
@@ -82,6 +93,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         detections,
         alarms,
         events_api,
+        webhooks,
     ):
         api.include_router(module.router)
 

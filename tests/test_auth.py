@@ -38,6 +38,8 @@ def _routes(client: TestClient) -> list[tuple[str, str]]:
                     .replace("zone_id", "1")
                     .replace("user_id", "1")
                     .replace("key_id", "1")
+                    .replace("webhook_id", "1")
+                    .replace("message_id", "1")
                     .replace("alarm_id", "1")
                     .replace("version", "1")
                     .replace("frame_id", "0" * 32),
@@ -83,7 +85,7 @@ def test_scopes_are_enforced_on_every_endpoint(client: TestClient) -> None:
         r = client.request(method, path, headers=read)
         reads = method == "GET" or path.endswith(("/locate", "/project"))
         wants_more = not reads or path.startswith(
-            ("/api/v1/users", "/api/v1/api-keys", "/api/v1/audit")
+            ("/api/v1/users", "/api/v1/api-keys", "/api/v1/audit", "/api/v1/webhooks")
         )
         assert (r.status_code == 403) == wants_more, (method, path, r.status_code)
         is_workflow = path.endswith(("/acknowledge", "/resolve"))

@@ -184,6 +184,8 @@ class Camera(Base):
     image_height: Mapped[int] = mapped_column(Integer)
     dem_id: Mapped[int] = mapped_column(ForeignKey("dems.id", ondelete="RESTRICT"), index=True)
     max_range_m: Mapped[float] = mapped_column(Float, default=20000.0, server_default="20000.0")
+    last_activity_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
+    offline_notified_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow, onupdate=utcnow)
 
@@ -227,3 +229,4 @@ class CameraCalibration(Base):
 
 
 from app.db import ingest_models as _ingest_models  # noqa: E402,F401  (registers the tables)
+from app.db import webhook_models as _webhook_models  # noqa: E402,F401

@@ -27,7 +27,7 @@ from app.db.ingest_models import Alarm, Detection, Frame, Track
 from app.db.models import Mine
 from app.geo.relations import ALARMING
 from app.geo.spatial import Site
-from app.services import events
+from app.services import events, outbox
 from app.services.det_rows import DetRow, insert_rows
 from app.services.frames import nearest_frame
 
@@ -189,6 +189,7 @@ def _end(session: Session, alarm: Alarm, at: datetime, reason: str) -> None:
     alarm.end_reason = reason
     audit.record(session, SYSTEM, "alarm.episode_end", "alarm", alarm.id, {"reason": reason})
     events.publish(session, "alarm.updated", alarm_event(alarm))
+    outbox.alarm_event(session, "alarm.updated", alarm)
 
 
 def end_stale(session: Session, now: datetime, timeout_s: float) -> int:
@@ -259,6 +260,7 @@ def apply(st: RuleState, track: Track, det: DetRow) -> Alarm | None:
     if current is not None:
         _update(current, det)
         events.publish(session, "alarm.updated", alarm_event(current))
+        outbox.alarm_event(session, "alarm.updated", current, force=False)
         return current
     inertia, dwell = st.thresholds(det.mine_id)
     held = (t - (track.streak_started_at or t)).total_seconds()
@@ -329,4 +331,5 @@ def _open(session: Session, track: Track, det: DetRow, rules: Rules) -> Alarm:
         {"kind": a.kind, "mine_id": a.mine_id, "zone_id": a.zone_id, "detection_id": det.id},
     )
     events.publish(session, "alarm.raised", alarm_event(a))
+    outbox.alarm_event(session, "alarm.raised", a)
     return a

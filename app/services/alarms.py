@@ -17,7 +17,7 @@ from app.db.ingest_models import Alarm, Detection
 from app.db.models import AuditEntry
 from app.db.pagination import paginate
 from app.errors import ConflictError, NotFoundError
-from app.services import events
+from app.services import events, outbox
 from app.services.alarm_rules import alarm_event
 
 STATUSES = ("open", "acknowledged", "resolved")
@@ -114,6 +114,7 @@ def acknowledge(session: Session, alarm_id: int, actor: str, note: str) -> Alarm
         a.note = note
     audit.record(session, actor, "alarm.acknowledge", "alarm", a.id, {"note": note})
     events.publish(session, "alarm.updated", alarm_event(a))
+    outbox.alarm_event(session, "alarm.acknowledged", a)
     return a
 
 
@@ -130,6 +131,7 @@ def resolve(session: Session, alarm_id: int, actor: str, disposition: str, note:
         session, actor, "alarm.resolve", "alarm", a.id, {"disposition": disposition, "note": note}
     )
     events.publish(session, "alarm.updated", alarm_event(a))
+    outbox.alarm_event(session, "alarm.resolved", a)
     return a
 
 

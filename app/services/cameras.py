@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from datetime import UTC, datetime
 from typing import Any
 
 import numpy as np
@@ -129,3 +130,12 @@ def list_cameras(
 ) -> tuple[list[Camera], str | None]:
     """One page of cameras."""
     return paginate(session, select(Camera), Camera.id, cursor, limit)
+
+
+def mark_active(cam: Camera) -> None:
+    """Note that the camera sent something (written at most every 10 s); it is online."""
+    now = datetime.now(UTC)
+    if cam.last_activity_at is None or (now - cam.last_activity_at).total_seconds() > 10:
+        cam.last_activity_at = now
+    if cam.offline_notified_at is not None:
+        cam.offline_notified_at = None

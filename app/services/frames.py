@@ -14,6 +14,7 @@ from app.db.ingest_models import Frame
 from app.db.models import Camera
 from app.errors import InvalidError, NotFoundError
 from app.services import events
+from app.services.cameras import mark_active
 
 
 def store_frame(
@@ -49,6 +50,7 @@ def store_frame(
         jpeg=jpeg,
     )
     session.add(frame)
+    mark_active(cam)
     session.flush()
     expire_frames(session, cam.id, captured_at - timedelta(seconds=ttl_s))
     events.publish(

@@ -20,7 +20,7 @@ from app.geo.spatial import Located, locate
 from app.services import events
 from app.services.alarm_rules import Rules, RuleState, Want, apply, end_stale, resolve_tracks
 from app.services.area_index import areas_near
-from app.services.cameras import get_camera
+from app.services.cameras import get_camera, mark_active
 from app.services.det_rows import DetRow, insert_rows
 from app.services.spatial import View, view
 
@@ -188,6 +188,7 @@ def ingest(
     """Store one batch; the response per object (see DESIGN.md §9)."""
     cam = get_camera(session, body["camera_id"])
     _check(body, cam.image_width, cam.image_height, cfg.max_future_s)
+    mark_active(cam)
     frame_id = body.get("frame_id")
     if frame_id is not None:
         f = session.get(Frame, frame_id)

@@ -1,0 +1,136 @@
+"""Webhook messages: enqueued in the unit of work of the change that caused them."""
+
+from __future__ import annotations
+
+import threading
+import uuid
+from datetime import UTC, datetime, timedelta
+from typing import Any
+
+from sqlalchemy import event, select
+from sqlalchemy.orm import Session
+
+from app.db.ingest_models import Alarm
+from app.db.models import Camera, Mine
+from app.db.webhook_models import OutboxMessage, WebhookEndpoint
+
+UPDATE_THROTTLE_S = 60.0
+PUBLIC = {"url": "http://127.0.0.1:8000"}  # set by the app: where receivers follow links
+
+
+def configure(public_url: str) -> None:
+    """Where links in messages point."""
+    PUBLIC["url"] = public_url
+
+
+_WAKE_KEY = "pitwatch_outbox_wake"
+_EPS_KEY = "pitwatch_outbox_endpoints"
+
+
+def _matches(ep: WebhookEndpoint, event_type: str, mine_id: int | None) -> bool:
+    """Whether the endpoint wants this event."""
+    if "*" not in ep.event_types and event_type not in ep.event_types:
+        return False
+    return not ep.mine_ids or (mine_id is not None and mine_id in ep.mine_ids)
+
+
+def enqueue(
+    session: Session,
+    event_type: str,
+    data: dict[str, Any],
+    mine_id: int | None = None,
+    only: WebhookEndpoint | None = None,
+) -> list[OutboxMessage]:
+    """One message per enabled endpoint that wants it (or to `only`, for a test)."""
+    now = datetime.now(UTC)
+    if only is not None:
+        eps = [only]
+    else:
+        if _EPS_KEY not in session.info:
+            session.info[_EPS_KEY] = list(
+                session.scalars(select(WebhookEndpoint).where(WebhookEndpoint.enabled.is_(True)))
+            )
+        eps = [e for e in session.info[_EPS_KEY] if _matches(e, event_type, mine_id)]
+    out = []
+    for ep in eps:
+        msg_id = f"msg_{uuid.uuid4().hex}"
+        body = {"type": event_type, "timestamp": now.isoformat(), "data": data}
+        m = OutboxMessage(
+            msg_id=msg_id,
+            endpoint_id=ep.id,
+            event_type=event_type,
+            payload=body,
+            status="pending",
+            attempts=0,
+            next_attempt_at=now,
+        )
+        session.add(m)
+        out.append(m)
+    if out:
+        session.info[_WAKE_KEY] = True
+    return out
+
+
+def alarm_payload(session: Session, a: Alarm, public_url: str) -> dict[str, Any]:
+    """What a receiver needs to act on an alarm."""
+    mine = session.get(Mine, a.mine_id) if a.mine_id else None
+    cam = session.get(Camera, a.camera_id)
+    base = public_url.rstrip("/")
+    return {
+        "alarm": {
+            "id": a.id,
+            "kind": a.kind,
+            "status": a.status,
+            "latitude": a.latitude,
+            "longitude": a.longitude,
+            "uncertainty": a.uncertainty,
+            "max_distance_outside_m": a.max_distance_outside_m,
+            "detection_count": a.detection_count,
+            "opened_at": a.opened_at.isoformat(),
+            "last_seen_at": a.last_seen_at.isoformat(),
+            "ended_at": a.ended_at.isoformat() if a.ended_at else None,
+            "disposition": a.disposition,
+            "note": a.note,
+            "track_id": a.track_id,
+            "zone_id": a.zone_id,
+            "url": f"{base}/api/v1/alarms/{a.id}",
+            "evidence_url": f"{base}/api/v1/alarms/{a.id}/evidence.jpg"
+            if a.evidence_frame_id
+            else None,
+        },
+        "mine": {"id": mine.id, "name": mine.name, "licence_no": mine.licence_no} if mine else None,
+        "camera": {"id": cam.id, "name": cam.name} if cam else None,
+    }
+
+
+def alarm_event(session: Session, event_type: str, a: Alarm, force: bool = True) -> None:
+    """Enqueue an alarm message; alarm.updated at most once a minute per alarm unless forced."""
+    now = datetime.now(UTC)
+    recent = a.last_webhook_at and now - a.last_webhook_at < timedelta(seconds=UPDATE_THROTTLE_S)
+    if event_type == "alarm.updated" and not force and recent:
+        return
+    a.last_webhook_at = now
+    enqueue(session, event_type, alarm_payload(session, a, PUBLIC["url"]), a.mine_id)
+
+
+def wake_after_commit(session: Session) -> None:
+    """Have this process's worker look at the outbox right after the commit."""
+    session.info[_WAKE_KEY] = True
+
+
+WAKE = threading.Event()  # set when a commit of this process enqueued messages
+
+
+@event.listens_for(Session, "after_commit")
+def _wake(session: Session) -> None:
+    """Wake this process's delivery worker after a commit that enqueued messages."""
+    session.info.pop(_EPS_KEY, None)
+    if session.info.pop(_WAKE_KEY, False):
+        WAKE.set()
+
+
+@event.listens_for(Session, "after_rollback")
+def _forget(session: Session) -> None:
+    """A rolled-back unit of work enqueued nothing."""
+    session.info.pop(_WAKE_KEY, None)
+    session.info.pop(_EPS_KEY, None)

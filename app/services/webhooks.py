@@ -1,0 +1,148 @@
+"""Webhook endpoints: create, change, rotate secrets, refuse URLs that reach inside."""
+
+from __future__ import annotations
+
+import base64
+import ipaddress
+import secrets
+import socket
+from datetime import UTC, datetime, timedelta
+from typing import Any
+from urllib.parse import urlsplit
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.db import audit
+from app.db.webhook_models import WebhookEndpoint
+from app.errors import InvalidError, NotFoundError
+
+EVENT_TYPES = (
+    "alarm.raised",
+    "alarm.updated",
+    "alarm.acknowledged",
+    "alarm.resolved",
+    "camera.offline",
+)
+
+
+def new_secret() -> str:
+    """A Standard Webhooks secret: whsec_ + base64 of 24 random bytes."""
+    return "whsec_" + base64.b64encode(secrets.token_bytes(24)).decode()
+
+
+def blocked_address(host: str) -> str | None:
+    """Why a host may not be called (it resolves to a non-public address), else None."""
+    try:
+        infos = socket.getaddrinfo(host, None, proto=socket.IPPROTO_TCP)
+    except (socket.gaierror, UnicodeError):
+        return f"{host} does not resolve"
+    for info in infos:
+        ip = ipaddress.ip_address(info[4][0])
+        if (
+            ip.is_private
+            or ip.is_loopback
+            or ip.is_link_local
+            or ip.is_multicast
+            or ip.is_reserved
+            or ip.is_unspecified
+        ):
+            return f"{host} resolves to {ip}, a non-public address"
+    return None
+
+
+def check_url(url: str, allow_private: bool, loc: list[str | int]) -> None:
+    """http(s) with a host; not loopback, link-local or private unless allowed."""
+    parts = urlsplit(url)
+    if parts.scheme not in ("http", "https") or not parts.hostname:
+        raise InvalidError("url must be an http:// or https:// URL with a host", loc)
+    if parts.username or parts.password:
+        raise InvalidError("url must not carry credentials", loc)
+    if not allow_private:
+        why = blocked_address(parts.hostname)
+        if why:
+            raise InvalidError(f"{why}; set PITWATCH_WEBHOOK_ALLOW_PRIVATE=true to allow it", loc)
+
+
+def create(
+    session: Session, data: dict[str, Any], actor: str, allow_private: bool
+) -> tuple[WebhookEndpoint, str]:
+    """A new endpoint and its secret (returned this once)."""
+    check_url(data["url"], allow_private, ["body", "url"])
+    secret = new_secret()
+    ep = WebhookEndpoint(
+        url=data["url"],
+        description=data.get("description") or "",
+        event_types=sorted(set(data["event_types"])),
+        mine_ids=sorted(set(data["mine_ids"])) if data.get("mine_ids") else None,
+        enabled=data.get("enabled", True),
+        secret=secret,
+        created_by=actor,
+    )
+    session.add(ep)
+    session.flush()
+    audit.record(session, actor, "webhook.create", "webhook", ep.id, {"url": ep.url})
+    return ep, secret
+
+
+def get(session: Session, webhook_id: int) -> WebhookEndpoint:
+    """One endpoint or 404."""
+    ep = session.get(WebhookEndpoint, webhook_id)
+    if ep is None:
+        raise NotFoundError(f"no webhook {webhook_id}")
+    return ep
+
+
+def list_all(session: Session) -> list[WebhookEndpoint]:
+    """Every endpoint."""
+    return list(session.scalars(select(WebhookEndpoint).order_by(WebhookEndpoint.id)))
+
+
+def update(
+    session: Session, webhook_id: int, data: dict[str, Any], actor: str, allow_private: bool
+) -> WebhookEndpoint:
+    """Change the fields sent; enabling again clears the reason it was disabled."""
+    ep = get(session, webhook_id)
+    if "url" in data:
+        check_url(data["url"], allow_private, ["body", "url"])
+        ep.url = data["url"]
+    if "event_types" in data:
+        ep.event_types = sorted(set(data["event_types"]))
+    if "mine_ids" in data:
+        ep.mine_ids = sorted(set(data["mine_ids"])) if data["mine_ids"] else None
+    if "description" in data:
+        ep.description = data["description"] or ""
+    if "enabled" in data:
+        ep.enabled = data["enabled"]
+        if ep.enabled:
+            ep.disabled_reason = None
+    audit.record(session, actor, "webhook.update", "webhook", ep.id, {"fields": sorted(data)})
+    return ep
+
+
+def delete(session: Session, webhook_id: int, actor: str) -> None:
+    """Remove an endpoint with its outbox and log."""
+    ep = get(session, webhook_id)
+    session.delete(ep)
+    audit.record(session, actor, "webhook.delete", "webhook", webhook_id, {"url": ep.url})
+
+
+def rotate(
+    session: Session, webhook_id: int, grace_s: float, actor: str
+) -> tuple[WebhookEndpoint, str]:
+    """A new secret; the old one keeps signing beside it for `grace_s` seconds."""
+    ep = get(session, webhook_id)
+    secret = new_secret()
+    ep.previous_secret, ep.secret = ep.secret, secret
+    ep.previous_secret_until = datetime.now(UTC) + timedelta(seconds=grace_s)
+    audit.record(session, actor, "webhook.rotate_secret", "webhook", ep.id, {"grace_s": grace_s})
+    return ep, secret
+
+
+def signing_secrets(ep: WebhookEndpoint, now: datetime) -> list[str]:
+    """The secrets that sign a message now: the current one, and the previous one while
+    its grace period lasts."""
+    out = [ep.secret]
+    if ep.previous_secret and ep.previous_secret_until and now < ep.previous_secret_until:
+        out.append(ep.previous_secret)
+    return out
