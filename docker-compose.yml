@@ -26,12 +26,26 @@ services:
       PITWATCH_BOOTSTRAP_ADMIN_KEY: ${PITWATCH_BOOTSTRAP_ADMIN_KEY:-}
       PITWATCH_COOKIE_SECURE: ${PITWATCH_COOKIE_SECURE:-false}
       PITWATCH_DATA_DIR: /data
+      PITWATCH_PUBLIC_URL: ${PITWATCH_PUBLIC_URL:-http://localhost:8000}
     # several API processes share the one PostgreSQL
     command: ["pitwatch", "serve", "--workers", "${PITWATCH_API_WORKERS:-2}"]
     volumes:
       - pitwatch-data:/data
     ports:
       - "${PITWATCH_PORT:-8000}:8000"
+    restart: unless-stopped
+
+  worker:
+    # webhook delivery; the API processes deliver too, and all of them share the
+    # outbox safely (FOR UPDATE SKIP LOCKED)
+    image: pitwatch:latest
+    depends_on:
+      db:
+        condition: service_healthy
+    environment:
+      PITWATCH_DATABASE_URL: postgresql+psycopg://pitwatch:${POSTGRES_PASSWORD}@db:5432/pitwatch
+      PITWATCH_PUBLIC_URL: ${PITWATCH_PUBLIC_URL:-http://localhost:8000}
+    command: ["pitwatch", "worker"]
     restart: unless-stopped
 
 volumes:

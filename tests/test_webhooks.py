@@ -365,3 +365,38 @@ def test_two_workers_on_postgresql_deliver_200_messages_exactly_once(
             f"/api/v1/webhooks/{ep['id']}/deliveries", headers=ADMIN, params={"limit": 500}
         ).json()["items"]
         assert len(log) == 200 and {a["worker"] for a in log} == {"w0", "w1"}
+
+
+def test_mine_filter_dead_letters_and_camera_offline(db_url: str, tmp_path: Path) -> None:
+    """A mine filter keeps other mines' alarms away; a message failing every try goes dead;
+    a camera silent past the limit sends camera.offline once."""
+    settings = make_settings(
+        db_url, tmp_path, **{**FAST, "webhook_retry_schedule_s": "0,0.1", "camera_offline_s": 1.0}
+    )
+    every, other, failing = Receiver().start(), Receiver().start(), Receiver().start()
+    failing.answer = lambda r: (500, {})
+    try:
+        with TestClient(create_app(settings)) as c:
+            s = make_site(c)
+            _fast_mine(c, s.mine_id)
+            _hook(c, every, ["alarm.raised", "camera.offline"])
+            _hook(c, other, ["*"], mine_ids=[s.expired_id])
+            dead = _hook(c, failing, ["alarm.raised"])
+            obj = {"class": "excavator", "bbox": box(s.px["cross"]), "track_id": "f"}
+            c.post("/api/v1/detections", headers=ADMIN, json=batch(s, [obj], t0()))
+            assert every.wait(lambda r: any(m["type"] == "alarm.raised" for m in r.accepted()), 10)
+            assert every.wait(
+                lambda r: any(m["type"] == "camera.offline" for m in r.accepted()), 10
+            )
+            offline = [m for m in every.accepted() if m["type"] == "camera.offline"]
+            assert offline[0]["payload"]["data"]["camera"]["id"] == s.camera_id
+            assert failing.wait(lambda r: len(r.got) == 2, 10)
+            time.sleep(1.5)
+            assert len(failing.got) == 2  # two tries, then dead
+            msgs = c.get(f"/api/v1/webhooks/{dead['id']}/messages", headers=ADMIN).json()["items"]
+            assert [m["status"] for m in msgs] == ["dead"] and msgs[0]["attempts"] == 2
+            assert len([m for m in every.accepted() if m["type"] == "camera.offline"]) == 1
+            assert other.got == []
+    finally:
+        for r in (every, other, failing):
+            r.stop()

@@ -217,7 +217,7 @@ class Deliverer:
 
     def run_once(self) -> int:
         """Claim and send what is due; returns how many were sent."""
-        if time.monotonic() - self._last_sweep > 30:
+        if time.monotonic() - self._last_sweep > min(30.0, self.camera_offline_s / 2):
             self._last_sweep = time.monotonic()
             self.sweep_cameras()
         ids = self.claim()
