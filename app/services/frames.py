@@ -7,7 +7,7 @@ from datetime import datetime, timedelta
 
 import cv2
 import numpy as np
-from sqlalchemy import and_, delete, func, select
+from sqlalchemy import and_, delete, select
 from sqlalchemy.orm import Session
 
 from app.db.ingest_models import Frame
@@ -115,10 +115,3 @@ def latest_frame(session: Session, camera_id: int) -> Frame:
     if f is None:
         raise NotFoundError(f"camera {camera_id} has no frame yet")
     return f
-
-
-def frame_count(session: Session, camera_id: int) -> int:
-    """How many frames a camera has stored."""
-    return int(
-        session.scalar(select(func.count(Frame.id)).where(Frame.camera_id == camera_id)) or 0
-    )
