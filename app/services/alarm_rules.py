@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any
@@ -192,8 +193,16 @@ def _end(session: Session, alarm: Alarm, at: datetime, reason: str) -> None:
     outbox.alarm_event(session, "alarm.updated", alarm)
 
 
+_SWEPT = {"at": -1e9}
+SWEEP_EVERY_S = 5.0
+
+
 def end_stale(session: Session, now: datetime, timeout_s: float) -> int:
-    """End every episode unseen for the timeout (run with each batch)."""
+    """End every episode unseen for the timeout. Run with batches, at most every 5 s per
+    process (a track's own stale episode is also ended when it is seen again)."""
+    if time.monotonic() - _SWEPT["at"] < SWEEP_EVERY_S:
+        return 0
+    _SWEPT["at"] = time.monotonic()
     cutoff = now - timedelta(seconds=timeout_s)
     stale = list(
         session.scalars(select(Alarm).where(Alarm.ended_at.is_(None), Alarm.last_seen_at < cutoff))
