@@ -1,0 +1,74 @@
+// Entry point: sign-in, tabs, live events.
+import { api } from "./api.js";
+import { el } from "./dom.js";
+import { initMap, addAlarmMarker, getMap } from "./map.js";
+import { loadAlarms, upsert, beep } from "./alarms.js";
+import { showCamera } from "./camera.js";
+
+const state = {};
+
+function show(tab) {
+  for (const b of document.querySelectorAll("#tabs button")) b.classList.toggle("active", b.dataset.tab === tab);
+  for (const s of document.querySelectorAll(".tab")) s.hidden = s.id !== `tab-${tab}`;
+  if (tab === "map") getMap()?.invalidateSize();
+  if (tab === "camera") {
+    const sel = document.getElementById("cam-select");
+    if (sel.value) showCamera(state, Number(sel.value));
+  }
+}
+
+function live() {
+  const es = new EventSource("/api/v1/events");
+  es.addEventListener("alarm.raised", (e) => {
+    const a = JSON.parse(e.data);
+    upsert(a, true);
+    addAlarmMarker(a);
+    const c = document.getElementById("open-count");
+    c.textContent = String(Number(c.textContent) + 1);
+    beep();
+  });
+  es.addEventListener("alarm.updated", (e) => upsert(JSON.parse(e.data), false));
+  es.addEventListener("camera.frame", (e) => {
+    const f = JSON.parse(e.data);
+    const sel = document.getElementById("cam-select");
+    if (!document.getElementById("tab-camera").hidden && Number(sel.value) === f.camera_id) showCamera(state, f.camera_id);
+  });
+}
+
+async function start(me) {
+  document.getElementById("signin").hidden = true;
+  document.getElementById("app").hidden = false;
+  document.getElementById("tabs").hidden = false;
+  const who = document.getElementById("who");
+  who.replaceChildren(el("span", {}, `${me.name} (${me.role ?? me.kind})`),
+    el("button", { id: "signout", onclick: async () => { await api("/auth/logout", { method: "POST" }); location.reload(); } }, "Sign out"));
+  for (const b of document.querySelectorAll("#tabs button")) b.onclick = () => show(b.dataset.tab);
+  await initMap(state);
+  const sel = document.getElementById("cam-select");
+  for (const c of state.cameras.values()) sel.append(el("option", { value: c.id }, c.name));
+  sel.onchange = () => showCamera(state, Number(sel.value));
+  await loadAlarms(state);
+  live();
+  document.body.dataset.ready = "1";
+}
+
+async function main() {
+  try {
+    if (!document.cookie.includes("pitwatch_csrf=")) throw new Error("not signed in");
+    await start(await api("/auth/me"));
+  } catch {
+    document.getElementById("signin").hidden = false;
+    document.getElementById("signin-form").onsubmit = async (ev) => {
+      ev.preventDefault();
+      const f = new FormData(ev.target);
+      try {
+        await api("/auth/login", { method: "POST", body: { username: f.get("username"), password: f.get("password") } });
+        await start(await api("/auth/me"));
+      } catch (e) {
+        document.getElementById("signin-error").textContent = e.message;
+      }
+    };
+  }
+}
+
+main();

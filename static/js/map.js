@@ -1,0 +1,82 @@
+// The map: offline DEM hillshade base, optional tiles, mines by state, zones, cameras with
+// their view footprint, open alarms.
+import * as L from "/static/vendor/leaflet/leaflet-src.esm.js";
+import { api } from "./api.js";
+import { el } from "./dom.js";
+
+let map;
+const layers = {};
+
+function mineStyle(m, openMines) {
+  if (openMines.has(m.id)) return { color: "#ff5a5a", weight: 3, fillOpacity: 0.25 };
+  if (!m.licence_valid_today) return { color: "#9aa5ad", weight: 2, dashArray: "6 4", fillOpacity: 0.1 };
+  return { color: "#54d18a", weight: 2, fillOpacity: 0.15 };
+}
+
+export async function initMap(state) {
+  map = L.map("map", { preferCanvas: false }).setView([0, 0], 2);
+  const base = {};
+  const dems = (await api("/dems")).items;
+  for (const d of dems) {
+    const [w, s, e, n] = d.bounds_wgs84;
+    base[`Hillshade: ${d.name}`] = L.imageOverlay(`/api/v1/dems/${d.id}/hillshade.png`, [[s, w], [n, e]]);
+  }
+  base["OpenStreetMap (internet)"] = L.tileLayer("https://tile.openstreetmap.org/{z}/{x}/{y}.png",
+    { maxZoom: 19, attribution: "© OpenStreetMap" });
+  const first = Object.values(base)[0];
+  first.addTo(map);
+  for (const k of ["mines", "zones", "cameras", "footprints", "alarms"]) layers[k] = L.layerGroup().addTo(map);
+  L.control.layers(base, {
+    "Licensed areas": layers.mines, "Restricted zones": layers.zones, "Cameras": layers.cameras,
+    "Camera footprints": layers.footprints, "Open alarms": layers.alarms,
+  }).addTo(map);
+  await refreshMap(state);
+  const all = L.featureGroup([layers.mines, layers.cameras]);
+  if (all.getLayers().length) map.fitBounds(L.featureGroup([...layers.mines.getLayers(), ...layers.cameras.getLayers()]).getBounds().pad(0.2));
+}
+
+export async function refreshMap(state) {
+  const [mines, zones, cams, alarms] = await Promise.all([
+    api("/mines?limit=500"), api("/restricted-zones?limit=500"), api("/cameras?limit=500"),
+    api("/alarms?status=open&limit=500"),
+  ]);
+  state.mines = new Map(mines.items.map((m) => [m.id, m]));
+  state.cameras = new Map(cams.items.map((c) => [c.id, c]));
+  const openMines = new Set(alarms.items.map((a) => a.mine_id).filter((x) => x));
+  for (const l of Object.values(layers)) l.clearLayers();
+  const list = document.getElementById("mine-list");
+  list.replaceChildren();
+  for (const m of mines.items) {
+    const g = L.geoJSON(m.licensed_area, { style: mineStyle(m, openMines) });
+    g.bindTooltip(() => el("span", {}, `${m.name} (${m.licence_no})`));
+    g.addTo(layers.mines);
+    list.append(el("li", { "data-mine": m.id }, m.name, " ", el("small", {}, m.licence_no)));
+  }
+  for (const z of zones.items) {
+    L.geoJSON(z.area, { style: { color: "#c77dff", weight: 2, fillOpacity: 0.15 } })
+      .bindTooltip(() => el("span", {}, z.name)).addTo(layers.zones);
+  }
+  const clist = document.getElementById("camera-list");
+  clist.replaceChildren();
+  for (const c of cams.items) {
+    L.circleMarker([c.latitude, c.longitude], { radius: 7, color: "#7cc4ff", fillOpacity: 0.9 })
+      .bindTooltip(() => el("span", {}, c.name)).addTo(layers.cameras);
+    clist.append(el("li", {}, c.name));
+    try {
+      const f = await api(`/cameras/${c.id}/frames/latest`);
+      const q = new URLSearchParams(f.ptz);
+      const fp = await api(`/cameras/${c.id}/footprint?${q}`);
+      L.geoJSON(fp, { style: { color: "#7cc4ff", weight: 1, fillOpacity: 0.08 } }).addTo(layers.footprints);
+    } catch { /* no frame or no calibration yet */ }
+  }
+  for (const a of alarms.items) addAlarmMarker(a);
+  document.getElementById("open-count").textContent = String(alarms.items.length);
+}
+
+export function addAlarmMarker(a) {
+  const icon = L.divIcon({ className: "", html: '<div class="alarm-marker"></div>', iconSize: [14, 14] });
+  L.marker([a.latitude, a.longitude], { icon, title: `alarm ${a.id}` })
+    .bindTooltip(() => el("span", {}, `alarm ${a.id}: ${a.kind}`)).addTo(layers.alarms);
+}
+
+export function getMap() { return map; }

@@ -1,0 +1,122 @@
+"""The dashboard in real Chromium (Playwright) against a real `pitwatch serve`."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+from tests.conftest import ADMIN, IN_CI, ROOT
+from tests.ingest_helpers import batch, box, make_site, post_frame, t0
+from tests.servers import running_server, server_env
+
+SHOTS = ROOT / "test-artifacts" / "screenshots"
+CHROMIUM = (
+    os.environ.get("PITWATCH_CHROMIUM")
+    or shutil.which("chromium")
+    or shutil.which("chromium-browser")
+)
+XSS = "<img src=x onerror=alert(1)>"
+
+
+@pytest.fixture
+def browser() -> Iterator[object]:
+    """The system Chromium, headless."""
+    if not CHROMIUM:
+        if IN_CI:
+            pytest.fail("CI=true but no chromium on this machine")
+        pytest.skip("no chromium: apt-get install -y chromium")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(
+            executable_path=CHROMIUM,
+            headless=True,
+            args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"],
+        )
+        yield b
+        b.close()
+
+
+def test_sign_in_map_live_alarm_workflow_and_camera_view(browser, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """Sign in; mines and cameras on the map; an alarm appears live and is handled; the
+    camera canvas has the boundary drawn; the XSS mine name is text; no console errors."""
+    env = server_env(f"sqlite:///{tmp_path / 'ui.db'}", tmp_path)
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    with running_server(env) as base, httpx.Client(base_url=base, timeout=60) as c:
+        s = make_site(c)
+        c.put(
+            f"/api/v1/mines/{s.mine_id}",
+            headers=ADMIN,
+            json={"alarm_inertia": 1, "alarm_min_dwell_s": 0},
+        )
+        r = c.post(
+            "/api/v1/users",
+            headers=ADMIN,
+            json={"username": "chen", "role": "supervisor", "password": "a long enough password"},
+        )
+        assert r.status_code == 201, r.text
+        post_frame(c, s, t0())
+        page = browser.new_page(viewport={"width": 1600, "height": 900})
+        errors: list[str] = []
+        page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        dialogs: list[str] = []
+        page.on("dialog", lambda d: (dialogs.append(d.message), d.dismiss()))
+        page.goto(f"{base}/")
+        page.fill("input[name=username]", "chen")
+        page.fill("input[name=password]", "a long enough password")
+        page.click("button[type=submit]")
+        page.wait_for_selector("body[data-ready='1']", timeout=15000)
+        # two licences and the zone are drawn; the camera is a marker
+        assert page.locator(".leaflet-overlay-pane path").count() >= 3
+        assert page.locator("#mine-list li").count() == 2
+        assert page.get_by_text(XSS).count() == 1  # shown as text, not an image
+        assert page.locator("#mine-list img").count() == 0
+        page.wait_for_function(
+            "[...document.querySelectorAll('.leaflet-image-layer')].every(i => i.complete)"
+        )
+        page.screenshot(path=str(SHOTS / "map.png"))
+
+        page.click("button[data-tab=alarms]")
+        det = c.post(
+            "/api/v1/detections",
+            headers=ADMIN,
+            json=batch(
+                s, [{"class": "excavator", "bbox": box(s.px["cross"]), "track_id": "ui"}], t0()
+            ),
+        ).json()
+        alarm_id = det["detections"][0]["alarm_id"]
+        row = page.locator(f"tr[data-alarm='{alarm_id}']")
+        row.wait_for(timeout=2000)  # live over /events, no reload
+        assert "cross_border" in row.inner_text() and "open" in row.inner_text()
+        row.locator("button.ack").click()
+        page.locator(f"tr[data-alarm='{alarm_id}'] .st-acknowledged").wait_for(timeout=5000)
+        page.locator(f"tr[data-alarm='{alarm_id}'] button.false").click()
+        page.locator(f"tr[data-alarm='{alarm_id}'] .st-resolved").wait_for(timeout=5000)
+        got = c.get(f"/api/v1/alarms/{alarm_id}", headers=ADMIN).json()
+        assert got["alarm"]["disposition"] == "false_positive"
+        assert [e["actor"] for e in got["audit"]][-2:] == ["user:chen", "user:chen"]
+
+        page.screenshot(path=str(SHOTS / "alarms.png"))
+        page.click("button[data-tab=camera]")
+        assert page.locator("#tab-map").is_hidden()
+        page.wait_for_function(
+            "document.getElementById('cam-info').textContent.includes('pan')", timeout=10000
+        )
+        green = page.evaluate("""() => {
+            const c = document.getElementById('cam-canvas');
+            const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+            let n = 0;
+            for (let i = 0; i < d.length; i += 4) {
+                if (d[i + 3] > 0 && d[i + 1] > 150 && d[i] < 120) n++;
+            }
+            return n;
+        }""")
+        assert green > 500  # the licence boundary is drawn in pixels
+        page.screenshot(path=str(SHOTS / "camera.png"))
+        assert dialogs == [] and errors == [], (dialogs, errors)
