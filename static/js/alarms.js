@@ -18,7 +18,7 @@ function row(a, fresh) {
   }
   const out = a.max_distance_outside_m == null ? "" : `${Math.round(a.max_distance_outside_m)} m`;
   return el("tr", { "data-alarm": a.id, class: fresh ? "new" : "" },
-    el("td", {}, a.id), el("td", {}, a.kind), el("td", { class: `st-${a.status}` }, a.status),
+    el("td", {}, el("a", { class: "open-detail", onclick: () => state.openDetail(a.id) }, a.id)), el("td", {}, a.kind), el("td", { class: `st-${a.status}` }, a.status),
     el("td", {}, mine), el("td", {}, cam), el("td", {}, when(a.opened_at)),
     el("td", {}, when(a.last_seen_at)), el("td", {}, out), actions);
 }

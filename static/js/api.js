@@ -4,6 +4,15 @@ function csrf() {
   return m ? decodeURIComponent(m[1]) : "";
 }
 
+// a 422's detail list as "field: message; …"
+export function describe(detail) {
+  if (typeof detail === "string") return detail;
+  if (Array.isArray(detail)) {
+    return detail.map((d) => `${(d.loc ?? []).filter((x) => x !== "body").join(".")}: ${d.msg}`).join("; ");
+  }
+  return JSON.stringify(detail);
+}
+
 export async function api(path, { method = "GET", body } = {}) {
   const headers = {};
   if (body !== undefined) headers["Content-Type"] = "application/json";
@@ -16,7 +25,7 @@ export async function api(path, { method = "GET", body } = {}) {
     let detail = r.statusText;
     try {
       const j = await r.json();
-      detail = typeof j.detail === "string" ? j.detail : JSON.stringify(j.detail);
+      detail = describe(j.detail);
     } catch { /* not JSON */ }
     const err = new Error(detail);
     err.status = r.status;

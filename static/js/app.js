@@ -4,6 +4,9 @@ import { el } from "./dom.js";
 import { initMap, addAlarmMarker, getMap } from "./map.js";
 import { loadAlarms, upsert, beep } from "./alarms.js";
 import { showCamera } from "./camera.js";
+import { showDetail } from "./detail.js";
+import { drawChart } from "./charts.js";
+import { initAdmin, pickMap } from "./admin.js";
 
 const state = {};
 
@@ -11,6 +14,7 @@ function show(tab) {
   for (const b of document.querySelectorAll("#tabs button")) b.classList.toggle("active", b.dataset.tab === tab);
   for (const s of document.querySelectorAll(".tab")) s.hidden = s.id !== `tab-${tab}`;
   if (tab === "map") getMap()?.invalidateSize();
+  if (tab === "charts") drawChart(state);
   if (tab === "camera") {
     const sel = document.getElementById("cam-select");
     if (sel.value) showCamera(state, Number(sel.value));
@@ -47,7 +51,14 @@ async function start(me) {
   const sel = document.getElementById("cam-select");
   for (const c of state.cameras.values()) sel.append(el("option", { value: c.id }, c.name));
   sel.onchange = () => showCamera(state, Number(sel.value));
+  state.openDetail = async (id) => { show("detail"); await showDetail(id); };
+  document.getElementById("detail-back").onclick = () => show("alarms");
   await loadAlarms(state);
+  const admin = (me.scopes ?? []).includes("admin");
+  document.getElementById("admin-tab").hidden = !admin;
+  document.body.classList.toggle("can-operate", admin || (me.scopes ?? []).includes("operate"));
+  if (admin) await initAdmin(state);
+  getMap().on("click", (e) => pickMap(e.latlng.lat, e.latlng.lng));
   live();
   document.body.dataset.ready = "1";
 }

@@ -3,6 +3,7 @@
 import * as L from "/static/vendor/leaflet/leaflet-src.esm.js";
 import { api } from "./api.js";
 import { el } from "./dom.js";
+import { ellipse } from "./detail.js";
 
 let map;
 const layers = {};
@@ -25,7 +26,7 @@ export async function initMap(state) {
     { maxZoom: 19, attribution: "© OpenStreetMap" });
   const first = Object.values(base)[0];
   first.addTo(map);
-  for (const k of ["mines", "zones", "cameras", "footprints", "alarms"]) layers[k] = L.layerGroup().addTo(map);
+  for (const k of ["mines", "zones", "cameras", "footprints", "alarms", "picked"]) layers[k] = L.layerGroup().addTo(map);
   L.control.layers(base, {
     "Licensed areas": layers.mines, "Restricted zones": layers.zones, "Cameras": layers.cameras,
     "Camera footprints": layers.footprints, "Open alarms": layers.alarms,
@@ -43,7 +44,7 @@ export async function refreshMap(state) {
   state.mines = new Map(mines.items.map((m) => [m.id, m]));
   state.cameras = new Map(cams.items.map((c) => [c.id, c]));
   const openMines = new Set(alarms.items.map((a) => a.mine_id).filter((x) => x));
-  for (const l of Object.values(layers)) l.clearLayers();
+  for (const [k, l] of Object.entries(layers)) if (k !== "picked") l.clearLayers();
   const list = document.getElementById("mine-list");
   list.replaceChildren();
   for (const m of mines.items) {
@@ -77,6 +78,12 @@ export function addAlarmMarker(a) {
   const icon = L.divIcon({ className: "", html: '<div class="alarm-marker"></div>', iconSize: [14, 14] });
   L.marker([a.latitude, a.longitude], { icon, title: `alarm ${a.id}` })
     .bindTooltip(() => el("span", {}, `alarm ${a.id}: ${a.kind}`)).addTo(layers.alarms);
+}
+
+export function markPoint(lat, lon, u) {
+  layers.picked.clearLayers();
+  L.circleMarker([lat, lon], { radius: 6, color: "#ffc04d", className: "picked-point" }).addTo(layers.picked);
+  if (u) L.polygon(ellipse(lat, lon, u), { color: "#ffc04d", weight: 1, fillOpacity: 0.15 }).addTo(layers.picked);
 }
 
 export function getMap() { return map; }

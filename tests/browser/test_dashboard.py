@@ -103,6 +103,21 @@ def test_sign_in_map_live_alarm_workflow_and_camera_view(browser, tmp_path: Path
         assert [e["actor"] for e in got["audit"]][-2:] == ["user:chen", "user:chen"]
 
         page.screenshot(path=str(SHOTS / "alarms.png"))
+        # alarm detail: evidence, mini map, audit trail
+        page.locator(f"tr[data-alarm='{alarm_id}'] a.open-detail").click()
+        page.wait_for_function(
+            "document.getElementById('detail-evidence').complete"
+            " && document.getElementById('detail-evidence').naturalWidth === 1920",
+            timeout=10000,
+        )
+        assert page.locator("#detail-audit li").count() == 3
+        assert page.locator("#detail-map path").count() >= 2  # position and ellipse
+        page.screenshot(path=str(SHOTS / "alarm-detail.png"))
+        page.click("button[data-tab=charts]")
+        page.locator(f"#chart-legend li[data-series='{s.mine_id}']").wait_for(timeout=5000)
+        assert (
+            page.locator(f"#chart-legend li[data-series='{s.mine_id}']").inner_text() == f"{XSS}: 1"
+        )
         page.click("button[data-tab=camera]")
         assert page.locator("#tab-map").is_hidden()
         page.wait_for_function(
@@ -119,4 +134,103 @@ def test_sign_in_map_live_alarm_workflow_and_camera_view(browser, tmp_path: Path
         }""")
         assert green > 500  # the licence boundary is drawn in pixels
         page.screenshot(path=str(SHOTS / "camera.png"))
+        # clicking the picture locates the pixel and marks it on the map
+        cu, cv = s.px["inside"]
+        box_ = page.locator("#cam-canvas").bounding_box()
+        page.mouse.click(
+            box_["x"] + (cu + 0.5) / 1920 * box_["width"],
+            box_["y"] + (cv + 0.5) / 1080 * box_["height"],
+        )
+        page.wait_for_function(
+            "document.getElementById('cam-pick').textContent.includes('marked')", timeout=10000
+        )
+        assert page.locator("path.picked-point").count() == 1
+        lat = float(page.inner_text("#cam-pick").split("→ ")[1].split(",")[0])
+        assert abs(lat - 46.430) < 0.001
         assert dialogs == [] and errors == [], (dialogs, errors)
+
+
+def _sign_in(page, base: str, user: str, password: str) -> None:  # type: ignore[no-untyped-def]
+    """Open the page and sign in."""
+    page.goto(f"{base}/")
+    page.fill("input[name=username]", user)
+    page.fill("input[name=password]", password)
+    page.click("button[type=submit]")
+    page.wait_for_selector("body[data-ready='1']", timeout=15000)
+
+
+def test_admin_pages_and_roles(browser, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """An admin creates a key (shown once), is told why a private webhook URL is refused,
+    imports mines from a file and pairs reference points; a viewer sees no workflow buttons."""
+    env = server_env(f"sqlite:///{tmp_path / 'admin.db'}", tmp_path)
+    with running_server(env) as base, httpx.Client(base_url=base, timeout=60) as c:
+        s = make_site(c)
+        for name, role in (("root", "admin"), ("vera", "viewer")):
+            r = c.post(
+                "/api/v1/users",
+                headers=ADMIN,
+                json={"username": name, "role": role, "password": "a long enough password"},
+            )
+            assert r.status_code == 201
+        post_frame(c, s, t0())
+        c.put(
+            f"/api/v1/mines/{s.mine_id}",
+            headers=ADMIN,
+            json={"alarm_inertia": 1, "alarm_min_dwell_s": 0},
+        )
+        c.post(
+            "/api/v1/detections",
+            headers=ADMIN,
+            json=batch(
+                s, [{"class": "excavator", "bbox": box(s.px["cross"]), "track_id": "a"}], t0()
+            ),
+        )
+        page = browser.new_page(viewport={"width": 1600, "height": 900})
+        errors: list[str] = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        _sign_in(page, base, "root", "a long enough password")
+        page.click("button[data-tab=admin]")
+        page.fill("#key-form input[name=name]", "detector-2")
+        page.click("#key-form button")
+        page.wait_for_function(
+            "document.getElementById('key-secret').textContent.startsWith('pwk_')"
+        )
+        page.locator("#key-list li", has_text="detector-2").wait_for(timeout=5000)
+        page.fill("#hook-form input[name=url]", "http://127.0.0.1:9/hook")
+        page.click("#hook-form button")
+        page.locator("#hook-form .error").wait_for(timeout=5000)
+        assert "non-public address" in page.inner_text("#hook-form .error")
+        gj = tmp_path / "mines.geojson"
+        gj.write_text(
+            '{"type": "FeatureCollection", "features": [{"type": "Feature", "properties": '
+            '{"name": "Imported pit", "licence_no": "IMP-1"}, "geometry": {"type": "Polygon",'
+            ' "coordinates": [[[8.07, 46.44], [8.08, 46.44], [8.08, 46.45], [8.07, 46.44]]]}}]}'
+        )
+        page.set_input_files("#import-form input[type=file]", str(gj))
+        page.click("#import-form button")
+        page.wait_for_function(
+            "document.getElementById('import-result').textContent.includes('imported')"
+        )
+        assert c.get("/api/v1/mines", headers=ADMIN).json()["items"][-1]["licence_no"] == "IMP-1"
+        # reference-point tool: a pixel in the picture, then the point on the map
+        page.click("button[data-tab=camera]")
+        page.wait_for_function("document.getElementById('cam-info').textContent.includes('pan')")
+        page.locator("#cam-canvas").click(position={"x": 300, "y": 300})
+        page.click("button[data-tab=map]")
+        page.mouse.click(500, 400)
+        page.click("button[data-tab=admin]")
+        assert page.locator("#rp-list li").count() == 1
+        page.click("#rp-fit")
+        page.wait_for_function(
+            "document.getElementById('rp-result').textContent.includes('refused')"
+        )
+        assert "needs at least 2 points" in page.inner_text("#rp-result")
+        page.screenshot(path=str(SHOTS / "admin.png"))
+        # a viewer: no admin tab, no workflow buttons
+        viewer = browser.new_page()
+        _sign_in(viewer, base, "vera", "a long enough password")
+        viewer.click("button[data-tab=alarms]")
+        assert viewer.locator("#admin-tab").is_hidden()
+        assert viewer.locator("#alarm-table tr[data-alarm]").count() == 1
+        assert viewer.locator("#alarm-table button.ack").is_hidden()
+        assert errors == []

@@ -1,0 +1,99 @@
+// Administration: users, API keys, webhooks (secrets shown once), mine import, and the
+// reference-point tool (pixel in the picture + point on the map, repeated, then a fit).
+import { api, describe } from "./api.js";
+import { el, when } from "./dom.js";
+
+const pairs = [];
+let pending = null; // a picked pixel waiting for its map point
+
+async function refreshLists() {
+  const users = (await api("/users")).items;
+  document.getElementById("user-list").replaceChildren(...users.map((u) => el("li", {}, `${u.username} (${u.role})`)));
+  const keys = (await api("/api-keys")).items;
+  document.getElementById("key-list").replaceChildren(...keys.map((k) => el("li", {},
+    `${k.name} ${k.prefix}… [${k.scopes.join(",")}]${k.revoked_at ? " revoked" : ""} `,
+    k.revoked_at ? "" : el("button", { type: "button", onclick: async () => { await api(`/api-keys/${k.id}`, { method: "DELETE" }); refreshLists(); } }, "Revoke"))));
+  const hooks = (await api("/webhooks")).items;
+  document.getElementById("hook-list").replaceChildren(...hooks.map((h) => el("li", { "data-hook": h.id },
+    `${h.url} [${h.event_types.join(",")}] ${h.enabled ? "" : "disabled: " + (h.disabled_reason ?? "")} `,
+    el("button", { type: "button", onclick: () => deliveries(h.id) }, "Deliveries"),
+    el("button", { type: "button", onclick: async () => { await api(`/webhooks/${h.id}/test`, { method: "POST" }); } }, "Test"))));
+}
+
+async function deliveries(id) {
+  const items = (await api(`/webhooks/${id}/deliveries`)).items;
+  const msgs = new Map((await api(`/webhooks/${id}/messages`)).items.map((m) => [m.id, m]));
+  document.getElementById("hook-deliveries").replaceChildren(...items.map((a) => {
+    const m = msgs.get(a.message_id);
+    const resend = m && m.status !== "pending"
+      ? el("button", { type: "button", onclick: async () => { await api(`/webhooks/${id}/messages/${m.id}/resend`, { method: "POST" }); deliveries(id); } }, "Resend")
+      : "";
+    return el("li", {}, `${when(a.at)} ${m?.event_type ?? ""} → ${a.status_code ?? a.error} (${Math.round(a.duration_ms)} ms) ${m?.status ?? ""} `, resend);
+  }));
+}
+
+function form(id, handler) {
+  document.getElementById(id).onsubmit = async (ev) => {
+    ev.preventDefault();
+    try {
+      await handler(new FormData(ev.target), ev.target);
+      await refreshLists();
+    } catch (e) {
+      ev.target.querySelector(".error")?.remove();
+      ev.target.append(el("p", { class: "error" }, e.message));
+    }
+  };
+}
+
+export function pickPixel(state, cameraId, ptz, u, v) {
+  pending = { cameraId, ptz, u, v };
+  document.getElementById("rp-camera").textContent = state.cameras.get(cameraId)?.name ?? cameraId;
+  document.getElementById("rp-result").textContent = `pixel (${u.toFixed(0)}, ${v.toFixed(0)}) picked: now click the map`;
+}
+
+export function pickMap(lat, lon) {
+  if (!pending) return false;
+  pairs.push({ ...pending, latitude: lat, longitude: lon });
+  pending = null;
+  document.getElementById("rp-list").replaceChildren(...pairs.map((p) => el("li", {},
+    `(${p.u.toFixed(0)}, ${p.v.toFixed(0)}) ↔ ${p.latitude.toFixed(5)}, ${p.longitude.toFixed(5)}`)));
+  return true;
+}
+
+export function initAdmin(state) {
+  form("user-form", async (f) => api("/users", { method: "POST", body: { username: f.get("username"), role: f.get("role"), password: f.get("password") } }));
+  form("key-form", async (f) => {
+    const k = await api("/api-keys", { method: "POST", body: { name: f.get("name"), scopes: f.get("scopes").split(",").map((s) => s.trim()) } });
+    document.getElementById("key-secret").textContent = `${k.key} (shown once: copy it now)`;
+  });
+  form("hook-form", async (f) => {
+    const h = await api("/webhooks", { method: "POST", body: { url: f.get("url"), event_types: f.get("types").split(",").map((s) => s.trim()) } });
+    document.getElementById("hook-secret").textContent = `${h.secret} (shown once)`;
+  });
+  form("import-form", async (f) => {
+    const body = new FormData();
+    body.append("file", f.get("file"));
+    if (f.get("crs")) body.append("crs", f.get("crs"));
+    const csrf = decodeURIComponent((document.cookie.match(/(?:^|; )pitwatch_csrf=([^;]+)/) || [])[1] || "");
+    const r = await fetch("/api/v1/mines/import", { method: "POST", body, headers: { "X-CSRF-Token": csrf } });
+    const j = await r.json();
+    if (!r.ok) throw new Error(describe(j.detail));
+    document.getElementById("import-result").textContent =
+      `imported: ${j.created.length} created, ${j.updated.length} updated`;
+  });
+  document.getElementById("rp-clear").onclick = () => { pairs.length = 0; document.getElementById("rp-list").replaceChildren(); };
+  document.getElementById("rp-fit").onclick = async () => {
+    const out = document.getElementById("rp-result");
+    if (!pairs.length) { out.textContent = "no pairs yet"; return; }
+    const cam = pairs[0].cameraId;
+    const points = pairs.map((p) => ({ ...p.ptz, u: p.u, v: p.v, latitude: p.latitude, longitude: p.longitude }));
+    try {
+      const r = await api(`/cameras/${cam}/calibrations/reference-points`, { method: "POST", body: { points, fit: ["azimuth_offset", "tilt_offset", "roll"] } });
+      const res = r.fit.points.map((p) => `${p.index}: ${p.residual_px.norm.toFixed(1)} px${p.outlier ? " (outlier)" : ""}`).join("; ");
+      out.textContent = `version ${r.calibration.version}: RMS ${r.fit.rms_px.toFixed(2)} px; ${res}`;
+    } catch (e) {
+      out.textContent = `refused: ${e.message}`;
+    }
+  };
+  return refreshLists();
+}

@@ -1,0 +1,52 @@
+// Alarm detail: evidence picture, mini map with position, uncertainty ellipse and track
+// path, the audit trail, export links.
+import * as L from "/static/vendor/leaflet/leaflet-src.esm.js";
+import { api } from "./api.js";
+import { el, when } from "./dom.js";
+
+let mini;
+let group;
+
+export function ellipse(lat, lon, u) {
+  // the 1-sigma ellipse as a polygon (semi axes in metres, azimuth of the major axis)
+  const pts = [];
+  const az = (u.azimuth_deg * Math.PI) / 180;
+  const mLat = 111320;
+  const mLon = 111320 * Math.cos((lat * Math.PI) / 180);
+  for (let k = 0; k <= 36; k++) {
+    const t = (k / 36) * 2 * Math.PI;
+    const a = u.semi_major_m * Math.cos(t);
+    const b = u.semi_minor_m * Math.sin(t);
+    const east = a * Math.sin(az) + b * Math.cos(az);
+    const north = a * Math.cos(az) - b * Math.sin(az);
+    pts.push([lat + north / mLat, lon + east / mLon]);
+  }
+  return pts;
+}
+
+export async function showDetail(id) {
+  const d = await api(`/alarms/${id}`);
+  const a = d.alarm;
+  document.getElementById("detail-title").textContent = `Alarm ${a.id}: ${a.kind} (${a.status})`;
+  const img = document.getElementById("detail-evidence");
+  const none = document.getElementById("detail-noevidence");
+  img.hidden = !d.evidence_url;
+  none.hidden = Boolean(d.evidence_url);
+  if (d.evidence_url) img.src = d.evidence_url;
+  if (!mini) {
+    mini = L.map("detail-map");
+    group = L.featureGroup().addTo(mini);
+  }
+  group.clearLayers();
+  L.circleMarker([a.latitude, a.longitude], { radius: 6, color: "#ff5a5a" }).addTo(group);
+  if (a.uncertainty) L.polygon(ellipse(a.latitude, a.longitude, a.uncertainty), { color: "#ffc04d", weight: 1 }).addTo(group);
+  const path = d.track_path.coordinates.map(([lon, lat]) => [lat, lon]);
+  if (path.length > 1) L.polyline(path, { color: "#7cc4ff" }).addTo(group);
+  const ol = document.getElementById("detail-audit");
+  ol.replaceChildren(...d.audit.map((e) => el("li", {}, `${when(e.at)} ${e.actor} ${e.action}`,
+    e.details?.note ? ` — ${e.details.note}` : "")));
+  const q = new URLSearchParams({ camera_id: a.camera_id, kind: a.kind });
+  document.getElementById("export-csv").href = `/api/v1/alarms/export.csv?${q}`;
+  document.getElementById("export-geojson").href = `/api/v1/alarms/export.geojson?${q}`;
+  setTimeout(() => { mini.invalidateSize(); mini.fitBounds(group.getBounds().pad(0.5), { maxZoom: 16 }); }, 0);
+}
