@@ -62,6 +62,25 @@ class Settings(BaseSettings):
     )
     camera_offline_s: float = Field(default=600.0, gt=0, description="silent: camera.offline")
     public_url: str | None = Field(default=None, description="base URL in webhook links")
+    tile_layers: str = Field(
+        default="OpenStreetMap|https://tile.openstreetmap.org/{z}/{x}/{y}.png|© OpenStreetMap",
+        description="dashboard base maps: name|url template|attribution, separated by ;",
+    )
+
+    def tile_layer_list(self) -> list[dict[str, str]]:
+        """The configured tile layers."""
+        out = []
+        for item in self.tile_layers.split(";"):
+            parts = [p.strip() for p in item.split("|")]
+            if len(parts) >= 2 and parts[0] and parts[1].startswith(("http://", "https://")):
+                out.append(
+                    {
+                        "name": parts[0],
+                        "url": parts[1],
+                        "attribution": parts[2] if len(parts) > 2 else "",
+                    }
+                )
+        return out
 
     def retry_schedule(self) -> tuple[float, ...] | None:
         """The configured retry delays, if any."""

@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Request, Response
 from pydantic import Field
 
-from app.api.deps import CSRF_COOKIE, DB, SESSION_COOKIE, client_ip, get_principal, get_settings
+from app.api.deps import (
+    CSRF_COOKIE,
+    DB,
+    SESSION_COOKIE,
+    Reader,
+    client_ip,
+    get_principal,
+    get_settings,
+)
 from app.api.schemas import In, Out
 from app.errors import AuthError
 from app.services import auth as auth_service
@@ -84,3 +92,9 @@ def me(principal: Annotated[Principal, Depends(get_principal)]) -> MeOut:
         role=principal.role,
         csrf_token=principal.csrf_token,
     )
+
+
+@router.get("/ui-config")
+def ui_config(request: Request, _: Reader) -> dict[str, Any]:
+    """What the dashboard needs to know: base map tile layers (besides the offline hillshade)."""
+    return {"tile_layers": get_settings(request).tile_layer_list()}

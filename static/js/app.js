@@ -3,7 +3,7 @@ import { api } from "./api.js";
 import { el } from "./dom.js";
 import { initMap, addAlarmMarker, getMap } from "./map.js";
 import { loadAlarms, upsert, beep } from "./alarms.js";
-import { showCamera } from "./camera.js";
+import { showCamera, markPixel } from "./camera.js";
 import { showDetail } from "./detail.js";
 import { drawChart } from "./charts.js";
 import { initAdmin, pickMap } from "./admin.js";
@@ -58,7 +58,20 @@ async function start(me) {
   document.getElementById("admin-tab").hidden = !admin;
   document.body.classList.toggle("can-operate", admin || (me.scopes ?? []).includes("operate"));
   if (admin) await initAdmin(state);
-  getMap().on("click", (e) => pickMap(e.latlng.lat, e.latlng.lng));
+  getMap().on("click", async (e) => {
+    if (pickMap(e.latlng.lat, e.latlng.lng) || !state.shownFrame) return;
+    // where this map point falls in the picture of the camera shown in the camera tab
+    const f = state.shownFrame;
+    const r = (await api(`/cameras/${state.shownCamera}/project`, {
+      method: "POST", body: { ptz: f.ptz, points: [[e.latlng.lng, e.latlng.lat]] } })).results[0];
+    const out = document.getElementById("cam-pick");
+    if (r.in_frame) {
+      markPixel(r.u, r.v);
+      out.textContent = `map point → pixel (${Math.round(r.u)}, ${Math.round(r.v)})${r.visible ? "" : ", hidden by terrain"}`;
+    } else {
+      out.textContent = "that map point is outside the picture";
+    }
+  });
   live();
   document.body.dataset.ready = "1";
 }

@@ -5,6 +5,39 @@ import { markPoint } from "./map.js";
 import { pickPixel } from "./admin.js";
 
 const COLORS = { licensed_area: "#54d18a", restricted_zone: "#c77dff" };
+const RELATION = {
+  inside: "#54d18a", near_boundary: "#ffc04d", cross_border: "#ff5a5a", illegal_mining: "#ff5a5a",
+  expired_licence: "#ff8fb1", restricted_zone: "#c77dff", uncertain: "#9fb3c3", ignored: "#9fb3c3",
+};
+
+function drawDetections(ctx, dets) {
+  // boxes of the detections sent with (or near) this frame, coloured by relation
+  ctx.setLineDash([]);
+  ctx.font = "18px system-ui";
+  for (const d of dets) {
+    const [x1, y1, x2, y2] = d.bbox;
+    ctx.strokeStyle = RELATION[d.relation] ?? "#fff";
+    ctx.lineWidth = 2;
+    ctx.strokeRect(x1, y1, x2 - x1, y2 - y1);
+    const dist = d.distance_m == null ? "" : ` ${d.distance_m > 0 ? "+" : ""}${Math.round(d.distance_m)} m`;
+    const label = `${d.class} ${d.relation}${dist}`;
+    ctx.fillStyle = "rgba(0,0,0,.6)";
+    ctx.fillRect(x1, y1 - 22, ctx.measureText(label).width + 8, 20);
+    ctx.fillStyle = RELATION[d.relation] ?? "#fff";
+    ctx.fillText(label, x1 + 4, y1 - 7);
+  }
+}
+
+export function markPixel(u, v) {
+  // a crosshair where a map point falls in the picture
+  const ctx = document.getElementById("cam-canvas").getContext("2d");
+  ctx.setLineDash([]);
+  ctx.strokeStyle = "#ffc04d";
+  ctx.lineWidth = 3;
+  ctx.beginPath();
+  ctx.moveTo(u - 20, v); ctx.lineTo(u + 20, v); ctx.moveTo(u, v - 20); ctx.lineTo(u, v + 20);
+  ctx.stroke();
+}
 
 export async function showCamera(state, id) {
   const info = document.getElementById("cam-info");
@@ -36,6 +69,12 @@ export async function showCamera(state, id) {
       }
     }
   }
+  const since = new Date(new Date(f.captured_at).getTime() - 60000).toISOString();
+  const dets = (await api(`/detections?${new URLSearchParams({ camera_id: id, since, limit: 200 })}`)).items
+    .filter((d) => d.frame_id === f.frame_id || Math.abs(new Date(d.captured_at) - new Date(f.captured_at)) < 5000);
+  drawDetections(ctx, dets);
+  state.shownFrame = f;
+  state.shownCamera = id;
   info.replaceChildren(el("span", {}, `${state.cameras.get(id)?.name ?? id}: pan ${f.ptz.pan}, tilt ${f.ptz.tilt}, zoom ${f.ptz.zoom}`));
   canvas.onclick = async (ev) => {
     // the clicked pixel, in frame pixels (the canvas is shown scaled)

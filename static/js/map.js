@@ -22,8 +22,10 @@ export async function initMap(state) {
     const [w, s, e, n] = d.bounds_wgs84;
     base[`Hillshade: ${d.name}`] = L.imageOverlay(`/api/v1/dems/${d.id}/hillshade.png`, [[s, w], [n, e]]);
   }
-  base["OpenStreetMap (internet)"] = L.tileLayer("https://tile.openstreetmap.org/{z}/{x}/{y}.png",
-    { maxZoom: 19, attribution: "© OpenStreetMap" });
+  const cfg = await api("/auth/ui-config");
+  for (const t of cfg.tile_layers) {
+    base[t.name] = L.tileLayer(t.url, { maxZoom: 19, attribution: t.attribution });
+  }
   const first = Object.values(base)[0];
   first.addTo(map);
   for (const k of ["mines", "zones", "cameras", "footprints", "alarms", "picked"]) layers[k] = L.layerGroup().addTo(map);

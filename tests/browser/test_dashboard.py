@@ -45,7 +45,8 @@ def browser() -> Iterator[object]:
 def test_sign_in_map_live_alarm_workflow_and_camera_view(browser, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     """Sign in; mines and cameras on the map; an alarm appears live and is handled; the
     camera canvas has the boundary drawn; the XSS mine name is text; no console errors."""
-    env = server_env(f"sqlite:///{tmp_path / 'ui.db'}", tmp_path)
+    tiles = "Tianditu|https://t0.tianditu.gov.cn/img_w/wmts?tk=KEY&x={x}&y={y}&l={z}|Tianditu"
+    env = server_env(f"sqlite:///{tmp_path / 'ui.db'}", tmp_path, PITWATCH_TILE_LAYERS=tiles)
     SHOTS.mkdir(parents=True, exist_ok=True)
     with running_server(env) as base, httpx.Client(base_url=base, timeout=60) as c:
         s = make_site(c)
@@ -77,6 +78,8 @@ def test_sign_in_map_live_alarm_workflow_and_camera_view(browser, tmp_path: Path
         assert page.locator("#mine-list li").count() == 2
         assert page.get_by_text(XSS).count() == 1  # shown as text, not an image
         assert page.locator("#mine-list img").count() == 0
+        base_layers = page.inner_text(".leaflet-control-layers-base")
+        assert "Tianditu" in base_layers and "Hillshade" in base_layers
         page.wait_for_function(
             "[...document.querySelectorAll('.leaflet-image-layer')].every(i => i.complete)"
         )
@@ -133,6 +136,16 @@ def test_sign_in_map_live_alarm_workflow_and_camera_view(browser, tmp_path: Path
             return n;
         }""")
         assert green > 500  # the licence boundary is drawn in pixels
+        red = page.evaluate("""() => {
+            const c = document.getElementById('cam-canvas');
+            const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+            let n = 0;
+            for (let i = 0; i < d.length; i += 4) {
+                if (d[i + 3] > 0 && d[i] > 230 && d[i + 1] < 110 && d[i + 2] < 110) n++;
+            }
+            return n;
+        }""")
+        assert red > 50  # the cross-border detection's box and label
         page.screenshot(path=str(SHOTS / "camera.png"))
         # clicking the picture locates the pixel and marks it on the map
         cu, cv = s.px["inside"]
@@ -147,6 +160,14 @@ def test_sign_in_map_live_alarm_workflow_and_camera_view(browser, tmp_path: Path
         assert page.locator("path.picked-point").count() == 1
         lat = float(page.inner_text("#cam-pick").split("→ ")[1].split(",")[0])
         assert abs(lat - 46.430) < 0.001
+        # and a click on the map shows where that point falls in the picture
+        page.click("button[data-tab=map]")
+        box_ = page.locator("#map").bounding_box()
+        page.mouse.click(box_["x"] + box_["width"] * 0.45, box_["y"] + box_["height"] * 0.55)
+        page.wait_for_function(
+            "document.getElementById('cam-pick').textContent.startsWith('map point')", timeout=10000
+        )
+        assert "→ pixel" in page.inner_text("#cam-pick")
         assert dialogs == [] and errors == [], (dialogs, errors)
 
 
