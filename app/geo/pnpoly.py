@@ -137,12 +137,17 @@ def _nearest_many(
 _nearest_serial = numba.njit(cache=True)(_nearest_many.py_func)
 
 
-def signed_distance(rings: Rings, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Signed distance to the boundary (positive outside) and the nearest boundary points
-    (n, 2), in the rings' own units (use a metric frame for metres)."""
+def nearest_boundary(rings: Rings, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unsigned distance to the nearest edge and the nearest boundary points (n, 2)."""
     x = np.ascontiguousarray(x, np.float64)
     y = np.ascontiguousarray(y, np.float64)
     nearest = _nearest_many if len(x) >= PARALLEL_MIN else _nearest_serial
     near = nearest(x, y, rings.xs, rings.ys, rings.starts)
-    inside = contains(rings, x, y)
-    return np.where(inside, -near[:, 0], near[:, 0]), near[:, 1:]
+    return near[:, 0], near[:, 1:]
+
+
+def signed_distance(rings: Rings, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Signed distance to the boundary (positive outside) and the nearest boundary points
+    (n, 2), in the rings' own units (use a metric frame for metres)."""
+    dist, near = nearest_boundary(rings, x, y)
+    return np.where(contains(rings, x, y), -dist, dist), near

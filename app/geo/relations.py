@@ -21,7 +21,7 @@ from datetime import date
 import numpy as np
 from scipy.special import ndtr
 
-from app.geo.pnpoly import Rings, contains, signed_distance
+from app.geo.pnpoly import Rings, contains, nearest_boundary
 
 ALARMING = ("cross_border", "illegal_mining", "expired_licence", "restricted_zone", "near_boundary")
 STRADDLE = (0.05, 0.95)
@@ -72,9 +72,9 @@ def _measure(
     area: Area, lon: np.ndarray, lat: np.ndarray, e: np.ndarray, n: np.ndarray, cov: np.ndarray
 ) -> _Measure:
     """Containment on lon/lat, signed metres and p_outside in the local frame."""
-    inside = contains(area.lonlat, lon, lat)
-    dist, near = signed_distance(area.local, e, n)
-    d = np.where(inside, -np.abs(dist), np.abs(dist))
+    inside = contains(area.lonlat, lon, lat)  # the stored geometry decides the side
+    dist, near = nearest_boundary(area.local, e, n)
+    d = np.where(inside, -dist, dist)
     normal = np.column_stack([e - near[:, 0], n - near[:, 1]])
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
     sig2 = np.einsum("ki,kij,kj->k", normal, np.nan_to_num(cov, nan=0.0), normal)
