@@ -8,7 +8,6 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Depends, File, Form, Header, Path, Query, UploadFile
 from fastapi.responses import JSONResponse, Response
 from pydantic import AwareDatetime, Field
-from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError, OperationalError
 
 from app.api.alarms import DetectionOut
@@ -16,13 +15,11 @@ from app.api.deps import DB, Ingestor, Paging, Reader, get_settings
 from app.api.schemas import In
 from app.api.spatial import Ptz
 from app.config import Settings
-from app.db.ingest_models import Detection
-from app.db.pagination import paginate
 from app.errors import InvalidError
 from app.services import frames as frame_service
 from app.services.alarm_rules import Rules
 from app.services.cameras import get_camera
-from app.services.ingest import IngestConfig, body_hash, ingest, replay
+from app.services.ingest import IngestConfig, body_hash, ingest, list_detections, replay
 
 router = APIRouter(tags=["ingest"])
 Id = Annotated[int, Path(ge=1, le=2**31 - 1)]
@@ -107,7 +104,7 @@ def _retryable(exc: Exception) -> bool:
 
 
 @router.get("/detections")
-def list_detections(
+def get_detections(
     db: DB,
     _: Reader,
     page: Paging,
@@ -116,14 +113,7 @@ def list_detections(
     since: Annotated[AwareDatetime | None, Query(description="captured at or after")] = None,
 ) -> dict[str, Any]:
     """Stored detections, newest first (for the map's recent positions)."""
-    stmt = select(Detection)
-    if camera_id is not None:
-        stmt = stmt.where(Detection.camera_id == camera_id)
-    if relation is not None:
-        stmt = stmt.where(Detection.relation == relation)
-    if since is not None:
-        stmt = stmt.where(Detection.captured_at >= since)
-    rows, nxt = paginate(db, stmt, Detection.id, page.cursor, page.limit, descending=True)
+    rows, nxt = list_detections(db, camera_id, relation, since, page.cursor, page.limit)
     return {
         "items": [DetectionOut.model_validate(r).model_dump(by_alias=True) for r in rows],
         "next_cursor": nxt,

@@ -2,20 +2,15 @@
 
 from __future__ import annotations
 
-from datetime import UTC, datetime
+from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Path, Response
 from pydantic import Field
-from sqlalchemy import select
 
 from app.api.deps import DB, Admin, Paging, get_settings
 from app.api.schemas import In, Out
 from app.config import Settings
-from app.db import audit
-from app.db.pagination import paginate
-from app.db.webhook_models import DeliveryAttempt, OutboxMessage
-from app.errors import ConflictError, NotFoundError
 from app.services import outbox
 from app.services import webhooks as wh
 
@@ -172,31 +167,20 @@ def test(webhook_id: Id, db: DB, _: Admin) -> Any:
 @router.get("/{webhook_id}/deliveries")
 def deliveries(webhook_id: Id, db: DB, _: Admin, page: Paging) -> dict[str, Any]:
     """Every attempt, newest first."""
-    wh.get(db, webhook_id)
-    stmt = select(DeliveryAttempt).where(DeliveryAttempt.endpoint_id == webhook_id)
-    rows, nxt = paginate(db, stmt, DeliveryAttempt.id, page.cursor, page.limit, descending=True)
+    rows, nxt = wh.attempts(db, webhook_id, page.cursor, page.limit)
     return {"items": [AttemptOut.model_validate(r).model_dump() for r in rows], "next_cursor": nxt}
 
 
 @router.get("/{webhook_id}/messages")
 def messages(webhook_id: Id, db: DB, _: Admin, page: Paging) -> dict[str, Any]:
     """The outbox of this receiver, newest first."""
-    wh.get(db, webhook_id)
-    stmt = select(OutboxMessage).where(OutboxMessage.endpoint_id == webhook_id)
-    rows, nxt = paginate(db, stmt, OutboxMessage.id, page.cursor, page.limit, descending=True)
+    rows, nxt = wh.messages(db, webhook_id, page.cursor, page.limit)
     return {"items": [MessageOut.model_validate(r).model_dump() for r in rows], "next_cursor": nxt}
 
 
 @router.post("/{webhook_id}/messages/{message_id}/resend", response_model=MessageOut)
 def resend(webhook_id: Id, message_id: Id, db: DB, who: Admin) -> Any:
     """Send a dead, failed or delivered message again (same webhook-id), from now."""
-    m = db.get(OutboxMessage, message_id)
-    if m is None or m.endpoint_id != webhook_id:
-        raise NotFoundError(f"webhook {webhook_id} has no message {message_id}")
-    if m.status == "pending":
-        raise ConflictError("the message is still pending")
-    m.status, m.attempts, m.next_attempt_at = "pending", 0, datetime.now(UTC)
-    audit.record(db, who.actor, "webhook.resend", "webhook", webhook_id, {"message": m.msg_id})
-    outbox.wake_after_commit(db)
+    m = wh.resend(db, webhook_id, message_id, who.actor)
     db.commit()
     return m

@@ -13,7 +13,8 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 from sqlalchemy.orm.attributes import flag_modified
 
-from app.db.ingest_models import Frame, IdempotencyRecord, Track
+from app.db.ingest_models import Detection, Frame, IdempotencyRecord, Track
+from app.db.pagination import paginate
 from app.errors import ConflictError, InvalidError
 from app.geo.relations import Verdict, classify
 from app.geo.spatial import Located, locate
@@ -266,3 +267,22 @@ def ingest(
         )
     session.flush()
     return response
+
+
+def list_detections(
+    session: Session,
+    camera_id: int | None,
+    relation: str | None,
+    since: datetime | None,
+    cursor: str | None,
+    limit: int,
+) -> tuple[list[Detection], str | None]:
+    """Stored detections, newest first, filtered."""
+    stmt = select(Detection)
+    if camera_id is not None:
+        stmt = stmt.where(Detection.camera_id == camera_id)
+    if relation is not None:
+        stmt = stmt.where(Detection.relation == relation)
+    if since is not None:
+        stmt = stmt.where(Detection.captured_at >= since)
+    return paginate(session, stmt, Detection.id, cursor, limit, descending=True)

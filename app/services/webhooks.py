@@ -14,8 +14,10 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.db import audit
-from app.db.webhook_models import WebhookEndpoint
-from app.errors import InvalidError, NotFoundError
+from app.db.pagination import paginate
+from app.db.webhook_models import DeliveryAttempt, OutboxMessage, WebhookEndpoint
+from app.errors import ConflictError, InvalidError, NotFoundError
+from app.services import outbox
 
 EVENT_TYPES = (
     "alarm.raised",
@@ -146,3 +148,34 @@ def signing_secrets(ep: WebhookEndpoint, now: datetime) -> list[str]:
     if ep.previous_secret and ep.previous_secret_until and now < ep.previous_secret_until:
         out.append(ep.previous_secret)
     return out
+
+
+def attempts(
+    session: Session, webhook_id: int, cursor: str | None, limit: int
+) -> tuple[list[DeliveryAttempt], str | None]:
+    """Every delivery attempt of an endpoint, newest first."""
+    get(session, webhook_id)
+    stmt = select(DeliveryAttempt).where(DeliveryAttempt.endpoint_id == webhook_id)
+    return paginate(session, stmt, DeliveryAttempt.id, cursor, limit, descending=True)
+
+
+def messages(
+    session: Session, webhook_id: int, cursor: str | None, limit: int
+) -> tuple[list[OutboxMessage], str | None]:
+    """The outbox of an endpoint, newest first."""
+    get(session, webhook_id)
+    stmt = select(OutboxMessage).where(OutboxMessage.endpoint_id == webhook_id)
+    return paginate(session, stmt, OutboxMessage.id, cursor, limit, descending=True)
+
+
+def resend(session: Session, webhook_id: int, message_id: int, actor: str) -> OutboxMessage:
+    """Queue a dead, failed or delivered message again, from now, with its webhook-id."""
+    m = session.get(OutboxMessage, message_id)
+    if m is None or m.endpoint_id != webhook_id:
+        raise NotFoundError(f"webhook {webhook_id} has no message {message_id}")
+    if m.status == "pending":
+        raise ConflictError("the message is still pending")
+    m.status, m.attempts, m.next_attempt_at = "pending", 0, datetime.now(UTC)
+    audit.record(session, actor, "webhook.resend", "webhook", webhook_id, {"message": m.msg_id})
+    outbox.wake_after_commit(session)
+    return m
