@@ -113,3 +113,21 @@ def post_frame(client: TestClient, site: Site, t: datetime) -> str:
     )
     assert r.status_code == 201, r.text
     return r.json()["frame_id"]
+
+
+def fast_alarms(client: Any, mine_id: int) -> None:
+    """Inertia 1 and no dwell for this mine: one detection opens an alarm."""
+    r = client.put(
+        f"/api/v1/mines/{mine_id}", headers=ADMIN, json={"alarm_inertia": 1, "alarm_min_dwell_s": 0}
+    )
+    assert r.status_code == 200 and r.json()["alarm_inertia"] == 1, r.text
+
+
+def raise_alarm(client: Any, site: Site, track_id: str, spot: str = "cross") -> dict[str, Any]:
+    """Post one excavator at a spot now-ish; its detection (with alarm_id once alarming)."""
+    body = batch(
+        site, [{"class": "excavator", "bbox": box(site.px[spot]), "track_id": track_id}], t0()
+    )
+    r = client.post("/api/v1/detections", headers=ADMIN, json=body)
+    assert r.status_code == 201, r.text
+    return r.json()["detections"][0]

@@ -14,7 +14,7 @@ from fastapi.testclient import TestClient
 
 from app.main import create_app
 from tests.conftest import ADMIN, make_settings
-from tests.ingest_helpers import batch, box, make_site, post_frame, t0
+from tests.ingest_helpers import batch, box, fast_alarms, make_site, post_frame, t0
 
 
 def _post(client: TestClient, body: dict) -> list[dict]:  # type: ignore[type-arg]
@@ -121,12 +121,7 @@ def test_per_mine_rules_and_server_side_tracks(client: TestClient) -> None:
     """A mine with inertia 1 and no dwell alarms at once; detections without track ids are
     linked by distance and class."""
     s = make_site(client)
-    r = client.put(
-        f"/api/v1/mines/{s.mine_id}",
-        headers=ADMIN,
-        json={"alarm_inertia": 1, "alarm_min_dwell_s": 0},
-    )
-    assert r.status_code == 200 and r.json()["alarm_inertia"] == 1
+    fast_alarms(client, s.mine_id)
     t = t0()
     a = {"class": "excavator", "bbox": box(s.px["cross"])}
     b = {"class": "bulldozer", "bbox": box(s.px["cross"])}
@@ -164,11 +159,7 @@ def test_list_filters_pagination_exports_and_stats(client: TestClient) -> None:
     """Filters by kind, mine, status and time; cursors; CSV (formula-safe) and GeoJSON;
     per-mine per-day counts."""
     s = make_site(client)
-    client.put(
-        f"/api/v1/mines/{s.mine_id}",
-        headers=ADMIN,
-        json={"alarm_inertia": 1, "alarm_min_dwell_s": 0},
-    )
+    fast_alarms(client, s.mine_id)
     t = t0()
     objs = [
         {"class": "excavator", "bbox": box(s.px["cross"]), "track_id": f"c{i}"} for i in range(3)

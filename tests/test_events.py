@@ -9,16 +9,8 @@ from pathlib import Path
 import httpx
 
 from tests.conftest import ADMIN
-from tests.ingest_helpers import batch, box, make_site, post_frame, t0
+from tests.ingest_helpers import batch, box, fast_alarms, make_site, post_frame, raise_alarm, t0
 from tests.servers import EventReader, running_server, server_env
-
-
-def _fast_alarms(c: httpx.Client, mine_id: int) -> None:
-    """Inertia 1, no dwell: one detection opens an alarm."""
-    r = c.put(
-        f"/api/v1/mines/{mine_id}", headers=ADMIN, json={"alarm_inertia": 1, "alarm_min_dwell_s": 0}
-    )
-    assert r.status_code == 200, r.text
 
 
 def test_sse_stream_carries_detections_alarms_and_frames(db_url: str, tmp_path: Path) -> None:
@@ -29,7 +21,7 @@ def test_sse_stream_carries_detections_alarms_and_frames(db_url: str, tmp_path: 
         httpx.Client(base_url=base, timeout=60) as c,
     ):
         s = make_site(c)
-        _fast_alarms(c, s.mine_id)
+        fast_alarms(c, s.mine_id)
         reader = EventReader(base)
         try:
             sent = time.monotonic()
@@ -37,18 +29,12 @@ def test_sse_stream_carries_detections_alarms_and_frames(db_url: str, tmp_path: 
             got = reader.wait_for("camera.frame", 2.0, frame_id=frame)
             assert got and got[0] - sent < 1.0
             sent = time.monotonic()
-            det = c.post(
-                "/api/v1/detections",
-                headers=ADMIN,
-                json=batch(
-                    s, [{"class": "excavator", "bbox": box(s.px["cross"]), "track_id": "x"}], t0()
-                ),
-            ).json()
-            alarm_id = det["detections"][0]["alarm_id"]
+            det = raise_alarm(c, s, "x")
+            alarm_id = det["alarm_id"]
             raised = reader.wait_for("alarm.raised", 2.0, id=alarm_id)
             assert raised and raised[0] - sent < 1.0
             assert raised[1]["kind"] == "cross_border" and raised[1]["mine_id"] == s.mine_id
-            located = reader.wait_for("detection.located", 2.0, id=det["detections"][0]["id"])
+            located = reader.wait_for("detection.located", 2.0, id=det["id"])
             assert located and located[1]["relation"] == "cross_border"
             c.post(f"/api/v1/alarms/{alarm_id}/acknowledge", headers=ADMIN, json={})
             upd = reader.wait_for("alarm.updated", 2.0, id=alarm_id, status="acknowledged")
@@ -74,7 +60,7 @@ def test_an_alarm_raised_on_one_process_reaches_a_stream_on_another(
         httpx.Client(base_url=a, timeout=60) as ca,
     ):
         s = make_site(ca)
-        _fast_alarms(ca, s.mine_id)
+        fast_alarms(ca, s.mine_id)
         reader = EventReader(b)
         try:
             for k in range(3):

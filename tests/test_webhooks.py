@@ -19,7 +19,7 @@ from fastapi.testclient import TestClient
 
 from app.main import create_app
 from tests.conftest import ADMIN, ROOT, make_settings
-from tests.ingest_helpers import batch, box, make_site, t0
+from tests.ingest_helpers import batch, box, fast_alarms, make_site, raise_alarm, t0
 from tests.receiver import Receiver
 from tests.servers import free_port, server_env
 
@@ -49,13 +49,6 @@ def _hook(c: TestClient, rec: Receiver, types: list[str] | None = None, **kw) ->
     return r.json()
 
 
-def _fast_mine(c: TestClient | httpx.Client, mine_id: int) -> None:
-    """Inertia 1, no dwell."""
-    c.put(
-        f"/api/v1/mines/{mine_id}", headers=ADMIN, json={"alarm_inertia": 1, "alarm_min_dwell_s": 0}
-    )
-
-
 def test_crud_secret_once_ssrf_and_signed_lifecycle(
     app_client: TestClient, db_url: str, tmp_path: Path
 ) -> None:
@@ -79,15 +72,8 @@ def test_crud_secret_once_ssrf_and_signed_lifecycle(
 
         rec.answer = flaky
         s = make_site(c)
-        _fast_mine(c, s.mine_id)
-        det = c.post(
-            "/api/v1/detections",
-            headers=ADMIN,
-            json=batch(
-                s, [{"class": "excavator", "bbox": box(s.px["cross"]), "track_id": "w"}], t0()
-            ),
-        ).json()
-        alarm_id = det["detections"][0]["alarm_id"]
+        fast_alarms(c, s.mine_id)
+        alarm_id = raise_alarm(c, s, "w")["alarm_id"]
         c.post(f"/api/v1/alarms/{alarm_id}/acknowledge", headers=ADMIN, json={"note": "on it"})
         c.post(
             f"/api/v1/alarms/{alarm_id}/resolve", headers=ADMIN, json={"disposition": "confirmed"}
@@ -134,7 +120,7 @@ def test_receiver_down_for_50_alarms_then_back(app_client: TestClient) -> None:
     rec = Receiver()
     _hook(c, rec, ["alarm.raised"])
     s = make_site(c)
-    _fast_mine(c, s.mine_id)
+    fast_alarms(c, s.mine_id)
     objs = [
         {
             "class": "excavator",
@@ -247,7 +233,7 @@ def test_slow_receiver_does_not_hold_up_ingest(app_client: TestClient) -> None:
 
         rec.answer = stuck
         s = make_site(c)
-        _fast_mine(c, s.mine_id)
+        fast_alarms(c, s.mine_id)
         obj = {"class": "excavator", "bbox": box(s.px["cross"]), "track_id": "slow"}
         c.post("/api/v1/detections", headers=ADMIN, json=batch(s, [obj], t0()))
         assert in_flight.wait(10)
@@ -300,7 +286,7 @@ def test_sigkill_with_pending_messages_loses_nothing(db_url: str, tmp_path: Path
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60) as c:
             _hook(c, rec, ["alarm.raised"])  # type: ignore[arg-type]
             s = make_site(c)  # type: ignore[arg-type]
-            _fast_mine(c, s.mine_id)
+            fast_alarms(c, s.mine_id)
             objs = [
                 {
                     "class": "excavator",
@@ -378,7 +364,7 @@ def test_mine_filter_dead_letters_and_camera_offline(db_url: str, tmp_path: Path
     try:
         with TestClient(create_app(settings)) as c:
             s = make_site(c)
-            _fast_mine(c, s.mine_id)
+            fast_alarms(c, s.mine_id)
             _hook(c, every, ["alarm.raised", "camera.offline"])
             _hook(c, other, ["*"], mine_ids=[s.expired_id])
             dead = _hook(c, failing, ["alarm.raised"])

@@ -11,7 +11,7 @@ import httpx
 import pytest
 
 from tests.conftest import ADMIN, IN_CI, ROOT
-from tests.ingest_helpers import batch, box, make_site, post_frame, t0
+from tests.ingest_helpers import batch, box, fast_alarms, make_site, post_frame, raise_alarm, t0
 from tests.servers import running_server, server_env
 
 SHOTS = ROOT / "test-artifacts" / "screenshots"
@@ -50,11 +50,7 @@ def test_sign_in_map_live_alarm_workflow_and_camera_view(browser, tmp_path: Path
     SHOTS.mkdir(parents=True, exist_ok=True)
     with running_server(env) as base, httpx.Client(base_url=base, timeout=60) as c:
         s = make_site(c)
-        c.put(
-            f"/api/v1/mines/{s.mine_id}",
-            headers=ADMIN,
-            json={"alarm_inertia": 1, "alarm_min_dwell_s": 0},
-        )
+        fast_alarms(c, s.mine_id)
         r = c.post(
             "/api/v1/users",
             headers=ADMIN,
@@ -86,14 +82,7 @@ def test_sign_in_map_live_alarm_workflow_and_camera_view(browser, tmp_path: Path
         page.screenshot(path=str(SHOTS / "map.png"))
 
         page.click("button[data-tab=alarms]")
-        det = c.post(
-            "/api/v1/detections",
-            headers=ADMIN,
-            json=batch(
-                s, [{"class": "excavator", "bbox": box(s.px["cross"]), "track_id": "ui"}], t0()
-            ),
-        ).json()
-        alarm_id = det["detections"][0]["alarm_id"]
+        alarm_id = raise_alarm(c, s, "ui")["alarm_id"]
         row = page.locator(f"tr[data-alarm='{alarm_id}']")
         row.wait_for(timeout=2000)  # live over /events, no reload
         assert "cross_border" in row.inner_text() and "open" in row.inner_text()
@@ -194,11 +183,7 @@ def test_admin_pages_and_roles(browser, tmp_path: Path) -> None:  # type: ignore
             )
             assert r.status_code == 201
         post_frame(c, s, t0())
-        c.put(
-            f"/api/v1/mines/{s.mine_id}",
-            headers=ADMIN,
-            json={"alarm_inertia": 1, "alarm_min_dwell_s": 0},
-        )
+        fast_alarms(c, s.mine_id)
         c.post(
             "/api/v1/detections",
             headers=ADMIN,
