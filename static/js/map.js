@@ -26,16 +26,17 @@ export async function initMap(state) {
   for (const t of cfg.tile_layers) {
     base[t.name] = L.tileLayer(t.url, { maxZoom: 19, attribution: t.attribution });
   }
-  const first = Object.values(base)[0];
-  first.addTo(map);
+  // the offline hillshade is the default; tile layers (they need the internet) only on request
+  const offline = Object.entries(base).find(([name]) => name.startsWith("Hillshade"));
+  if (offline) offline[1].addTo(map);
   for (const k of ["mines", "zones", "cameras", "footprints", "alarms", "picked"]) layers[k] = L.layerGroup().addTo(map);
   L.control.layers(base, {
     "Licensed areas": layers.mines, "Restricted zones": layers.zones, "Cameras": layers.cameras,
     "Camera footprints": layers.footprints, "Open alarms": layers.alarms,
   }).addTo(map);
   await refreshMap(state);
-  const all = L.featureGroup([layers.mines, layers.cameras]);
-  if (all.getLayers().length) map.fitBounds(L.featureGroup([...layers.mines.getLayers(), ...layers.cameras.getLayers()]).getBounds().pad(0.2));
+  const shown = [...layers.mines.getLayers(), ...layers.cameras.getLayers()];
+  if (shown.length) map.fitBounds(L.featureGroup(shown).getBounds().pad(0.2));
 }
 
 export async function refreshMap(state) {

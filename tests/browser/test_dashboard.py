@@ -240,3 +240,22 @@ def test_admin_pages_and_roles(browser, tmp_path: Path) -> None:  # type: ignore
         assert viewer.locator("#alarm-table tr[data-alarm]").count() == 1
         assert viewer.locator("#alarm-table button.ack").is_hidden()
         assert errors == []
+
+
+def test_fresh_install_with_no_data_signs_in(browser, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """No DEM, mine or camera yet: the page still comes up, without errors."""
+    env = server_env(f"sqlite:///{tmp_path / 'empty.db'}", tmp_path)
+    with running_server(env) as base, httpx.Client(base_url=base, timeout=60) as c:
+        r = c.post(
+            "/api/v1/users",
+            headers=ADMIN,
+            json={"username": "first", "role": "admin", "password": "a long enough password"},
+        )
+        assert r.status_code == 201
+        page = browser.new_page()
+        errors: list[str] = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+        _sign_in(page, base, "first", "a long enough password")
+        assert page.locator("#mine-list li").count() == 0
+        assert errors == []
