@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 from fastapi.testclient import TestClient
 
 from tests.conftest import ADMIN, upload_dem
@@ -131,6 +132,10 @@ def test_locate_project_footprint_overlay(client: TestClient) -> None:
     fp = client.get(f"{base}/footprint", headers=ADMIN, params=PTZ)
     assert fp.status_code == 200 and fp.json()["geometry"]["type"] == "Polygon"
     assert len(fp.json()["geometry"]["coordinates"][0]) > 50
+    props = fp.json()["properties"]
+    assert props["azimuth_deg"] == pytest.approx(PTZ["pan"] % 360, abs=0.01)
+    assert props["elevation_deg"] == pytest.approx(PTZ["tilt"], abs=0.01)
+    assert props["hfov_deg"] == pytest.approx(56.14, abs=0.01)  # 2·atan(960 / 1800)
     ov = client.get(f"{base}/overlay", headers=ADMIN, params=PTZ).json()
     assert ov["items"][0]["kind"] == "licensed_area"
     assert ov["items"][0]["name"] == "<img src=x onerror=alert(1)>"
@@ -138,6 +143,10 @@ def test_locate_project_footprint_overlay(client: TestClient) -> None:
     assert lines and all(
         -0.5 <= u <= 1919.5 and -0.5 <= v <= 1079.5 for ln in lines for u, v in ln["points"]
     )
+    # pixel (960, 10) sees sky and (960, 700) ground, so the skyline crosses that column between
+    sky_v = [v for u, v in ov["skyline"] if abs(u - 960) < 40]
+    assert sky_v and all(10 < v < 700 for v in sky_v)
+    assert ov["horizon"] and all(len(ln["points"]) > 1 for ln in ov["horizon"])
 
 
 def test_spatial_bad_input(client: TestClient) -> None:

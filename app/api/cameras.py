@@ -64,6 +64,7 @@ class CameraOut(Out):
     dem_id: int
     mine_ids: list[int]
     max_range_m: float
+    last_activity_at: datetime | None = Field(description="when it last sent a frame or detections")
     created_at: datetime
     updated_at: datetime
 

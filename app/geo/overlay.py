@@ -86,6 +86,53 @@ def _clip(p0: np.ndarray, p1: np.ndarray, w: float, h: float) -> tuple[float, fl
     return t0, t1
 
 
+def clip_polyline(
+    uv: np.ndarray, usable: np.ndarray, visible: np.ndarray, width: int, height: int
+) -> list[dict[str, Any]]:
+    """Split a pixel polyline into pieces inside the frame; `usable` flags trustworthy
+    vertices, `visible` is carried per vertex (clipped ends take their segment's flag)."""
+    lines: list[dict[str, Any]] = []
+    cur: list[list[float]] = []
+    vis: list[bool] = []
+
+    def cut() -> None:
+        nonlocal cur, vis
+        if len(cur) > 1:
+            lines.append({"points": cur, "visible": vis})
+        cur, vis = [], []
+
+    for i in range(len(uv) - 1):
+        if not (usable[i] and usable[i + 1]):
+            cut()
+            continue
+        a, b = uv[i], uv[i + 1]
+        span = _clip(a, b, width, height)
+        if span is None:
+            cut()
+            continue
+        t0, t1 = span
+        pa, pb = a + t0 * (b - a), a + t1 * (b - a)
+        if not cur:
+            cur.append([round(float(pa[0]), 2), round(float(pa[1]), 2)])
+            vis.append(bool(visible[i]))
+        cur.append([round(float(pb[0]), 2), round(float(pb[1]), 2)])
+        vis.append(bool(visible[i + 1]))
+        if t1 < 1.0:
+            cut()
+    cut()
+    return lines
+
+
+def _trustworthy(cam: CameraModel, uv: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """In front of the camera and within 3 frame sizes (distortion stays sane there)."""
+    return (
+        (depth > 0)
+        & np.isfinite(uv).all(axis=1)
+        & (np.abs(uv[:, 0] - cam.width / 2) < 3 * cam.width)
+        & (np.abs(uv[:, 1] - cam.height / 2) < 3 * cam.height)
+    )
+
+
 def polygon_overlay(
     site: Site, cam: CameraModel, rings: list[np.ndarray], step_m: float | None = None
 ) -> list[dict[str, Any]]:
@@ -96,38 +143,39 @@ def polygon_overlay(
     for ring in rings:
         pts = densify_ring(np.asarray(ring, float), step)
         pr = project(site, cam, pts[:, 0], pts[:, 1])
-        front = (pr.depth > 0) & np.isfinite(pr.uv).all(axis=1)
-        # keep only points whose projection is trustworthy: in front, within 3 frame sizes
-        near = (
-            front
-            & (np.abs(pr.uv[:, 0] - cam.width / 2) < 3 * cam.width)
-            & (np.abs(pr.uv[:, 1] - cam.height / 2) < 3 * cam.height)
-        )
-        cur: list[list[float]] = []
-        vis: list[bool] = []
-        for i in range(len(pts) - 1):
-            if not (near[i] and near[i + 1]):
-                if cur:
-                    lines.append({"points": cur, "visible": vis})
-                cur, vis = [], []
-                continue
-            a, b = pr.uv[i], pr.uv[i + 1]
-            span = _clip(a, b, cam.width, cam.height)
-            if span is None:
-                if cur:
-                    lines.append({"points": cur, "visible": vis})
-                cur, vis = [], []
-                continue
-            t0, t1 = span
-            pa, pb = a + t0 * (b - a), a + t1 * (b - a)
-            if not cur:
-                cur.append([round(float(pa[0]), 2), round(float(pa[1]), 2)])
-                vis.append(bool(pr.visible[i]))
-            cur.append([round(float(pb[0]), 2), round(float(pb[1]), 2)])
-            vis.append(bool(pr.visible[i + 1]))
-            if t1 < 1.0:
-                lines.append({"points": cur, "visible": vis})
-                cur, vis = [], []
-        if len(cur) > 1:
-            lines.append({"points": cur, "visible": vis})
-    return [ln for ln in lines if len(ln["points"]) > 1]
+        ok = _trustworthy(cam, pr.uv, pr.depth)
+        lines.extend(clip_polyline(pr.uv, ok, pr.visible, cam.width, cam.height))
+    return lines
+
+
+def horizon(cam: CameraModel, samples: int = 181) -> list[dict[str, Any]]:
+    """The level line through the camera (elevation 0°) in pixels, where it is in frame."""
+    axis = cam.r[2]
+    az0 = np.arctan2(axis[0], axis[1])
+    az = az0 + np.linspace(-np.pi / 2, np.pi / 2, samples)
+    dirs = np.column_stack([np.sin(az), np.cos(az), np.zeros(samples)])
+    uv, depth = cam.project_enu(dirs)
+    ok = _trustworthy(cam, uv, depth)
+    return clip_polyline(uv, ok, np.ones(samples, bool), cam.width, cam.height)
+
+
+def skyline(site: Site, cam: CameraModel, columns: int = 64, steps: int = 11) -> list[list[float]]:
+    """Per image column, the lowest row that sees sky (no terrain within range), found by
+    bisection; columns whose top row already hits terrain, or whose bottom row sees sky,
+    are left out. Pixels [u, v] left to right."""
+    us = np.linspace(-0.5, cam.width - 0.5, columns)
+    top, bottom = np.full(columns, -0.5), np.full(columns, cam.height - 0.5)
+
+    def sky(v: np.ndarray) -> np.ndarray:
+        return site.cast(cam.pixels_to_rays(np.column_stack([us, v]))).status != LOCATED
+
+    keep = sky(top) & ~sky(bottom)
+    lo, hi = top.copy(), bottom.copy()  # lo sees sky, hi sees ground
+    for _ in range(steps):
+        mid = (lo + hi) / 2
+        s = sky(mid)
+        lo = np.where(s, mid, lo)
+        hi = np.where(s, hi, mid)
+    return [
+        [round(float(u), 1), round(float(v), 1)] for u, v, k in zip(us, lo, keep, strict=True) if k
+    ]

@@ -16,7 +16,7 @@ from app.errors import ConflictError, InvalidError, loc_of
 from app.geo.camera import CameraModel
 from app.geo.errors import GeoError
 from app.geo.local import LocalFrame
-from app.geo.overlay import footprint, polygon_overlay
+from app.geo.overlay import footprint, horizon, polygon_overlay, skyline
 from app.geo.raycast import Terrain
 from app.geo.spatial import Sigmas, Site, check_pixels, locate, project
 from app.services import dem_cache
@@ -178,11 +178,22 @@ def footprint_geojson(v: View) -> dict[str, Any]:
     """The ground seen by the frame as a GeoJSON Feature."""
     poly = footprint(v.site, v.model)
     props = poly.pop("properties", {})
-    return {"type": "Feature", "geometry": poly, "properties": {"camera_id": v.camera.id, **props}}
+    axis = v.model.r[2]  # the optical axis in ENU
+    view = {
+        "azimuth_deg": round(float(np.degrees(np.arctan2(axis[0], axis[1]))) % 360.0, 3),
+        "elevation_deg": round(float(np.degrees(np.arcsin(np.clip(axis[2], -1, 1)))), 3),
+        "hfov_deg": round(float(np.degrees(2 * np.arctan(v.model.width / 2 / v.model.k[0, 0]))), 3),
+    }
+    return {
+        "type": "Feature",
+        "geometry": poly,
+        "properties": {"camera_id": v.camera.id, **view, **props},
+    }
 
 
 def overlay(session: Session, v: View) -> dict[str, Any]:
-    """Licensed areas of the camera's mines and all restricted zones as pixel polylines."""
+    """Licensed areas of the camera's mines and all restricted zones as pixel polylines,
+    the level horizon and the terrain skyline."""
     items = []
     for m in v.camera.mines:
         items.append(
@@ -207,4 +218,6 @@ def overlay(session: Session, v: View) -> dict[str, Any]:
         "image_width": v.model.width,
         "image_height": v.model.height,
         "items": items,
+        "horizon": horizon(v.model),
+        "skyline": skyline(v.site, v.model),
     }

@@ -1,14 +1,21 @@
-// The alarm list: filters, live updates over /events, acknowledge and resolve.
+// The alarm list: server-side filters (status, kind, mine, camera, time), paging, live
+// updates over /events, acknowledge and resolve with a note.
 import { api } from "./api.js";
 import { el, when } from "./dom.js";
 
 const rows = new Map();
 let state;
+let next = null; // cursor of the next older page
+// rows per page; `?alarm_page=N` in the address changes it (small pages for slow links)
+const PAGE = Math.min(500, Math.max(1, Number(new URLSearchParams(location.search).get("alarm_page")) || 200));
 
 function row(a, fresh) {
   const mine = a.mine_id ? state.mines?.get(a.mine_id)?.name ?? `#${a.mine_id}` : "";
   const cam = state.cameras?.get(a.camera_id)?.name ?? `#${a.camera_id}`;
-  const actions = el("td", {});
+  const actions = el("td", { class: "actions" });
+  if (a.status !== "resolved") {
+    actions.append(el("input", { class: "note", placeholder: "note", maxlength: 2000, "aria-label": `note for alarm ${a.id}` }));
+  }
   if (a.status === "open") {
     actions.append(el("button", { class: "ack", onclick: () => act(a.id, "acknowledge") }, "Acknowledge"));
   }
@@ -26,14 +33,25 @@ function row(a, fresh) {
 async function act(id, what, disposition) {
   const note = document.querySelector(`tr[data-alarm="${id}"] .note`)?.value ?? "";
   const body = what === "resolve" ? { disposition, note } : { note };
-  const a = await api(`/alarms/${id}/${what}`, { method: "POST", body });
-  upsert(a, false);
+  try {
+    upsert(await api(`/alarms/${id}/${what}`, { method: "POST", body }), false);
+  } catch (e) {
+    document.querySelector(`tr[data-alarm="${id}"] .actions`)?.append(el("span", { class: "error" }, ` ${e.message}`));
+  }
+}
+
+function filters() {
+  const v = (id) => document.getElementById(id).value;
+  const iso = (id) => (v(id) ? new Date(v(id)).toISOString() : "");
+  return { status: v("f-status"), kind: v("f-kind"), mine_id: v("f-mine"), camera_id: v("f-camera"), since: iso("f-since"), until: iso("f-until") };
 }
 
 function matches(a) {
-  const st = document.getElementById("f-status").value;
-  const kind = document.getElementById("f-kind").value;
-  return (!st || a.status === st) && (!kind || a.kind === kind);
+  // the same test the server applies, for alarms that arrive live
+  const f = filters();
+  return (!f.status || a.status === f.status) && (!f.kind || a.kind === f.kind)
+    && (!f.mine_id || a.mine_id === Number(f.mine_id)) && (!f.camera_id || a.camera_id === Number(f.camera_id))
+    && (!f.since || new Date(a.opened_at) >= new Date(f.since)) && (!f.until || new Date(a.opened_at) < new Date(f.until));
 }
 
 export function upsert(a, fresh) {
@@ -47,18 +65,44 @@ export function upsert(a, fresh) {
   rows.set(a.id, { tr, data: merged });
 }
 
+let generation = 0; // bumped by each reload: answers to an older filter are dropped
+
+async function page() {
+  const gen = generation;
+  const q = Object.fromEntries(Object.entries(filters()).filter(([, x]) => x));
+  if (next) q.cursor = next;
+  const list = await api(`/alarms?${new URLSearchParams({ ...q, limit: PAGE })}`);
+  if (gen !== generation) return;
+  const tbody = document.querySelector("#alarm-table tbody");
+  for (const a of list.items) {
+    if (rows.has(a.id)) continue;
+    const tr = row(a, false);
+    tbody.append(tr); // pages come newest first, older ones below
+    rows.set(a.id, { tr, data: a });
+  }
+  next = list.next_cursor;
+  document.getElementById("alarm-more").hidden = !next;
+  document.getElementById("alarm-count").textContent = `${rows.size} shown${next ? ", more below" : ""}`;
+}
+
+async function reload() {
+  generation++;
+  document.querySelector("#alarm-table tbody").replaceChildren();
+  rows.clear();
+  next = null;
+  await page();
+}
+
 export async function loadAlarms(s) {
   state = s;
-  const tbody = document.querySelector("#alarm-table tbody");
-  tbody.replaceChildren();
-  rows.clear();
-  const list = await api("/alarms?limit=200");
-  for (const a of list.items.reverse()) upsert(a, false);
-  for (const id of ["f-status", "f-kind"]) {
-    document.getElementById(id).onchange = () => {
-      for (const { tr, data } of rows.values()) tr.hidden = !matches(data);
-    };
+  const opt = (m) => el("option", { value: m.id }, m.name);
+  document.getElementById("f-mine").replaceChildren(el("option", { value: "" }, "any"), ...[...s.mines.values()].map(opt));
+  document.getElementById("f-camera").replaceChildren(el("option", { value: "" }, "any"), ...[...s.cameras.values()].map(opt));
+  for (const id of ["f-status", "f-kind", "f-mine", "f-camera", "f-since", "f-until"]) {
+    document.getElementById(id).onchange = reload;
   }
+  document.getElementById("alarm-more").onclick = page;
+  await reload();
 }
 
 export function beep() {

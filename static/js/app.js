@@ -1,12 +1,14 @@
 // Entry point: sign-in, tabs, live events.
 import { api } from "./api.js";
 import { el } from "./dom.js";
-import { initMap, addAlarmMarker, getMap } from "./map.js";
+import { initMap, addAlarmMarker, getMap, refreshDetections } from "./map.js";
 import { loadAlarms, upsert, beep } from "./alarms.js";
 import { showCamera, markPixel } from "./camera.js";
 import { showDetail } from "./detail.js";
 import { drawChart } from "./charts.js";
 import { initAdmin, pickMap } from "./admin.js";
+import { initSites, takeMapClick } from "./sites.js";
+import { editing } from "./editor.js";
 
 const state = {};
 
@@ -19,6 +21,13 @@ function show(tab) {
     const sel = document.getElementById("cam-select");
     if (sel.value) showCamera(state, Number(sel.value));
   }
+}
+
+let detTimer = null;
+function soon(fn, ms) {
+  // at most one refresh per `ms` however many frames arrive
+  if (detTimer) return;
+  detTimer = setTimeout(() => { detTimer = null; fn(); }, ms);
 }
 
 function live() {
@@ -34,6 +43,7 @@ function live() {
   es.addEventListener("alarm.updated", (e) => upsert(JSON.parse(e.data), false));
   es.addEventListener("camera.frame", (e) => {
     const f = JSON.parse(e.data);
+    soon(refreshDetections, 3000);
     const sel = document.getElementById("cam-select");
     if (!document.getElementById("tab-camera").hidden && Number(sel.value) === f.camera_id) showCamera(state, f.camera_id);
   });
@@ -51,19 +61,21 @@ async function start(me) {
   const sel = document.getElementById("cam-select");
   for (const c of state.cameras.values()) sel.append(el("option", { value: c.id }, c.name));
   sel.onchange = () => showCamera(state, Number(sel.value));
+  state.show = show;
   state.openDetail = async (id) => { show("detail"); await showDetail(id); };
   document.getElementById("detail-back").onclick = () => show("alarms");
   await loadAlarms(state);
   const admin = (me.scopes ?? []).includes("admin");
   document.getElementById("admin-tab").hidden = !admin;
   document.body.classList.toggle("can-operate", admin || (me.scopes ?? []).includes("operate"));
-  if (admin) await initAdmin(state);
+  if (admin) await Promise.all([initAdmin(state), initSites(state)]);
   getMap().on("click", async (e) => {
-    if (pickMap(e.latlng.lat, e.latlng.lng) || !state.shownFrame) return;
+    const { lat, lng } = e.latlng;
+    if (editing() || takeMapClick(lat, lng) || pickMap(lat, lng) || !state.shownFrame) return;
     // where this map point falls in the picture of the camera shown in the camera tab
     const f = state.shownFrame;
     const r = (await api(`/cameras/${state.shownCamera}/project`, {
-      method: "POST", body: { ptz: f.ptz, points: [[e.latlng.lng, e.latlng.lat]] } })).results[0];
+      method: "POST", body: { ptz: f.ptz, points: [[lng, lat]] } })).results[0];
     const out = document.getElementById("cam-pick");
     if (r.in_frame) {
       markPixel(r.u, r.v);

@@ -1,15 +1,11 @@
-// The camera view: the latest frame with the licence boundary drawn on a canvas.
+// The camera view: the latest frame with the licence boundaries, restricted zones, the
+// horizon and skyline, and the detection boxes drawn on a canvas.
 import { api } from "./api.js";
 import { el } from "./dom.js";
-import { markPoint } from "./map.js";
+import { markPoint, RELATION } from "./map.js";
 import { pickPixel } from "./admin.js";
 
 const COLORS = { licensed_area: "#54d18a", restricted_zone: "#c77dff" };
-const RELATION = {
-  inside: "#54d18a", near_boundary: "#ffc04d", cross_border: "#ff5a5a", illegal_mining: "#ff5a5a",
-  expired_licence: "#ff8fb1", restricted_zone: "#c77dff", uncertain: "#9fb3c3", ignored: "#9fb3c3",
-};
-
 function drawDetections(ctx, dets) {
   // boxes of the detections sent with (or near) this frame, coloured by relation
   ctx.setLineDash([]);
@@ -26,6 +22,28 @@ function drawDetections(ctx, dets) {
     ctx.fillStyle = RELATION[d.relation] ?? "#fff";
     ctx.fillText(label, x1 + 4, y1 - 7);
   }
+}
+
+function drawHorizon(ctx, ov) {
+  // the level line through the camera (dotted) and where the terrain meets the sky
+  ctx.lineWidth = 1.5;
+  ctx.strokeStyle = "rgba(124,196,255,.9)";
+  ctx.setLineDash([2, 6]);
+  for (const line of ov.horizon ?? []) {
+    ctx.beginPath();
+    line.points.forEach(([u, v], i) => (i ? ctx.lineTo(u, v) : ctx.moveTo(u, v)));
+    ctx.stroke();
+  }
+  ctx.setLineDash([]);
+  ctx.strokeStyle = "rgba(255,255,255,.55)";
+  ctx.beginPath();
+  const gap = (1.6 * ov.image_width) / 63; // columns are ~W/63 apart; a wider gap is a break
+  let prev = -Infinity;
+  for (const [u, v] of ov.skyline ?? []) {
+    if (u - prev > gap) ctx.moveTo(u, v); else ctx.lineTo(u, v);
+    prev = u;
+  }
+  ctx.stroke();
 }
 
 export function markPixel(u, v) {
@@ -45,6 +63,7 @@ export async function showCamera(state, id) {
   const canvas = document.getElementById("cam-canvas");
   let f;
   try {
+    if (!state.cameras.get(id)?.last_activity_at) throw new Error("this camera has sent nothing yet");
     f = await api(`/cameras/${id}/frames/latest`);
   } catch (e) {
     info.textContent = `no frame: ${e.message}`;
@@ -69,6 +88,7 @@ export async function showCamera(state, id) {
       }
     }
   }
+  drawHorizon(ctx, ov);
   const since = new Date(new Date(f.captured_at).getTime() - 60000).toISOString();
   const dets = (await api(`/detections?${new URLSearchParams({ camera_id: id, since, limit: 200 })}`)).items
     .filter((d) => d.frame_id === f.frame_id || Math.abs(new Date(d.captured_at) - new Date(f.captured_at)) < 5000);

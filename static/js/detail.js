@@ -3,26 +3,10 @@
 import * as L from "/static/vendor/leaflet/leaflet-src.esm.js";
 import { api } from "./api.js";
 import { el, when } from "./dom.js";
+import { ellipse } from "./geo.js";
 
 let mini;
 let group;
-
-export function ellipse(lat, lon, u) {
-  // the 1-sigma ellipse as a polygon (semi axes in metres, azimuth of the major axis)
-  const pts = [];
-  const az = (u.azimuth_deg * Math.PI) / 180;
-  const mLat = 111320;
-  const mLon = 111320 * Math.cos((lat * Math.PI) / 180);
-  for (let k = 0; k <= 36; k++) {
-    const t = (k / 36) * 2 * Math.PI;
-    const a = u.semi_major_m * Math.cos(t);
-    const b = u.semi_minor_m * Math.sin(t);
-    const east = a * Math.sin(az) + b * Math.cos(az);
-    const north = a * Math.cos(az) - b * Math.sin(az);
-    pts.push([lat + north / mLat, lon + east / mLon]);
-  }
-  return pts;
-}
 
 export async function showDetail(id) {
   const d = await api(`/alarms/${id}`);

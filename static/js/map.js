@@ -1,12 +1,18 @@
 // The map: offline DEM hillshade base, optional tiles, mines by state, zones, cameras with
-// their view footprint, open alarms.
+// a wedge for their view direction and their live footprint, recent located detections,
+// open alarms.
 import * as L from "/static/vendor/leaflet/leaflet-src.esm.js";
 import { api } from "./api.js";
 import { el } from "./dom.js";
-import { ellipse } from "./detail.js";
+import { ellipse, wedge } from "./geo.js";
 
 let map;
 const layers = {};
+export const RELATION = {
+  inside: "#54d18a", near_boundary: "#ffc04d", cross_border: "#ff5a5a", illegal_mining: "#ff5a5a",
+  expired_licence: "#ff8fb1", restricted_zone: "#c77dff", uncertain: "#9fb3c3", ignored: "#9fb3c3",
+};
+const RECENT_MIN = 60; // detections of the last hour are drawn
 
 function mineStyle(m, openMines) {
   if (openMines.has(m.id)) return { color: "#ff5a5a", weight: 3, fillOpacity: 0.25 };
@@ -29,10 +35,12 @@ export async function initMap(state) {
   // the offline hillshade is the default; tile layers (they need the internet) only on request
   const offline = Object.entries(base).find(([name]) => name.startsWith("Hillshade"));
   if (offline) offline[1].addTo(map);
-  for (const k of ["mines", "zones", "cameras", "footprints", "alarms", "picked"]) layers[k] = L.layerGroup().addTo(map);
+  for (const k of ["mines", "zones", "footprints", "cameras", "detections", "alarms", "picked", "edit"]) {
+    layers[k] = L.layerGroup().addTo(map);
+  }
   L.control.layers(base, {
     "Licensed areas": layers.mines, "Restricted zones": layers.zones, "Cameras": layers.cameras,
-    "Camera footprints": layers.footprints, "Open alarms": layers.alarms,
+    "Camera footprints": layers.footprints, "Detections, last hour": layers.detections, "Open alarms": layers.alarms,
   }).addTo(map);
   await refreshMap(state);
   const shown = [...layers.mines.getLayers(), ...layers.cameras.getLayers()];
@@ -45,16 +53,19 @@ export async function refreshMap(state) {
     api("/alarms?status=open&limit=500"),
   ]);
   state.mines = new Map(mines.items.map((m) => [m.id, m]));
+  state.zones = new Map(zones.items.map((z) => [z.id, z]));
   state.cameras = new Map(cams.items.map((c) => [c.id, c]));
   const openMines = new Set(alarms.items.map((a) => a.mine_id).filter((x) => x));
-  for (const [k, l] of Object.entries(layers)) if (k !== "picked") l.clearLayers();
+  for (const k of ["mines", "zones", "cameras", "footprints", "alarms"]) layers[k].clearLayers();
   const list = document.getElementById("mine-list");
   list.replaceChildren();
   for (const m of mines.items) {
     const g = L.geoJSON(m.licensed_area, { style: mineStyle(m, openMines) });
     g.bindTooltip(() => el("span", {}, `${m.name} (${m.licence_no})`));
     g.addTo(layers.mines);
-    list.append(el("li", { "data-mine": m.id }, m.name, " ", el("small", {}, m.licence_no)));
+    const state_ = openMines.has(m.id) ? "open alarm" : m.licence_valid_today ? "" : "licence expired";
+    list.append(el("li", { "data-mine": m.id, onclick: () => map.fitBounds(g.getBounds().pad(0.3)) },
+      m.name, " ", el("small", {}, m.licence_no), state_ ? el("small", { class: "warn" }, ` ${state_}`) : ""));
   }
   for (const z of zones.items) {
     L.geoJSON(z.area, { style: { color: "#c77dff", weight: 2, fillOpacity: 0.15 } })
@@ -62,19 +73,51 @@ export async function refreshMap(state) {
   }
   const clist = document.getElementById("camera-list");
   clist.replaceChildren();
-  for (const c of cams.items) {
-    L.circleMarker([c.latitude, c.longitude], { radius: 7, color: "#7cc4ff", fillOpacity: 0.9 })
-      .bindTooltip(() => el("span", {}, c.name)).addTo(layers.cameras);
-    clist.append(el("li", {}, c.name));
-    try {
-      const f = await api(`/cameras/${c.id}/frames/latest`);
-      const q = new URLSearchParams(f.ptz);
-      const fp = await api(`/cameras/${c.id}/footprint?${q}`);
-      L.geoJSON(fp, { style: { color: "#7cc4ff", weight: 1, fillOpacity: 0.08 } }).addTo(layers.footprints);
-    } catch { /* no frame or no calibration yet */ }
-  }
+  await Promise.all(cams.items.map((c) => drawCamera(c, clist)));
   for (const a of alarms.items) addAlarmMarker(a);
   document.getElementById("open-count").textContent = String(alarms.items.length);
+  await refreshDetections();
+}
+
+async function drawCamera(c, clist) {
+  L.circleMarker([c.latitude, c.longitude], { radius: 7, color: "#7cc4ff", fillOpacity: 0.9, className: "camera-marker" })
+    .bindTooltip(() => el("span", {}, c.name)).addTo(layers.cameras);
+  const li = el("li", { "data-camera": c.id }, c.name);
+  clist.append(li);
+  let f;
+  try {
+    if (!c.last_activity_at) throw new Error("never sent anything");
+    f = await api(`/cameras/${c.id}/frames/latest`);
+  } catch {
+    li.append(el("small", { class: "muted" }, " no frame yet"));
+    return;
+  }
+  try {
+    const fp = await api(`/cameras/${c.id}/footprint?${new URLSearchParams(f.ptz)}`);
+    L.geoJSON(fp, { style: { color: "#7cc4ff", weight: 1, fillOpacity: 0.08 } }).addTo(layers.footprints);
+    const p = fp.properties;
+    const r = Math.min(c.max_range_m, 1500);
+    L.polygon(wedge(c.latitude, c.longitude, p.azimuth_deg, p.hfov_deg, r),
+      { color: "#7cc4ff", weight: 2, fillOpacity: 0.35, className: "camera-wedge" })
+      .bindTooltip(() => el("span", {}, `${c.name}: looking ${Math.round(p.azimuth_deg)}°, ${p.hfov_deg.toFixed(1)}° wide`))
+      .addTo(layers.cameras);
+    li.append(el("small", { class: "muted" }, ` ${Math.round(p.azimuth_deg)}°`));
+  } catch (e) {
+    li.append(el("small", { class: "muted" }, ` ${e.message}`));
+  }
+}
+
+export async function refreshDetections() {
+  // located detections of the last hour, coloured by their relation to the licences
+  const since = new Date(Date.now() - RECENT_MIN * 60000).toISOString();
+  const dets = (await api(`/detections?${new URLSearchParams({ since, limit: 500 })}`)).items;
+  layers.detections.clearLayers();
+  for (const d of dets) {
+    if (d.latitude == null) continue;
+    L.circleMarker([d.latitude, d.longitude], { radius: 4, weight: 1, color: "#000", fillColor: RELATION[d.relation] ?? "#fff", fillOpacity: 0.9, className: "det-marker" })
+      .bindTooltip(() => el("span", {}, `${d.class} ${d.relation} ${new Date(d.captured_at).toLocaleTimeString()}`))
+      .addTo(layers.detections);
+  }
 }
 
 export function addAlarmMarker(a) {
@@ -90,3 +133,4 @@ export function markPoint(lat, lon, u) {
 }
 
 export function getMap() { return map; }
+export function editLayer() { return layers.edit; }

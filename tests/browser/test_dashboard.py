@@ -2,44 +2,14 @@
 
 from __future__ import annotations
 
-import os
-import shutil
-from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
-import pytest
 
-from tests.conftest import ADMIN, IN_CI, ROOT
+from tests.browser.conftest import SHOTS, XSS, sign_in
+from tests.conftest import ADMIN
 from tests.ingest_helpers import batch, box, fast_alarms, make_site, post_frame, raise_alarm, t0
 from tests.servers import running_server, server_env
-
-SHOTS = ROOT / "test-artifacts" / "screenshots"
-CHROMIUM = (
-    os.environ.get("PITWATCH_CHROMIUM")
-    or shutil.which("chromium")
-    or shutil.which("chromium-browser")
-)
-XSS = "<img src=x onerror=alert(1)>"
-
-
-@pytest.fixture
-def browser() -> Iterator[object]:
-    """The system Chromium, headless."""
-    if not CHROMIUM:
-        if IN_CI:
-            pytest.fail("CI=true but no chromium on this machine")
-        pytest.skip("no chromium: apt-get install -y chromium")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(
-            executable_path=CHROMIUM,
-            headless=True,
-            args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"],
-        )
-        yield b
-        b.close()
 
 
 def test_sign_in_map_live_alarm_workflow_and_camera_view(browser, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
@@ -72,8 +42,11 @@ def test_sign_in_map_live_alarm_workflow_and_camera_view(browser, tmp_path: Path
         # two licences and the zone are drawn; the camera is a marker
         assert page.locator(".leaflet-overlay-pane path").count() >= 3
         assert page.locator("#mine-list li").count() == 2
-        assert page.get_by_text(XSS).count() == 1  # shown as text, not an image
-        assert page.locator("#mine-list img").count() == 0
+        assert page.locator("#mine-list").get_by_text(XSS).count() == 1  # text, not an image
+        assert page.locator("#f-mine option", has_text=XSS).count() == 1
+        assert page.locator("img[src=x]").count() == 0
+        assert page.locator("path.camera-wedge").count() == 1  # its view direction
+        assert "270°" in page.inner_text("#camera-list")
         base_layers = page.inner_text(".leaflet-control-layers-base")
         assert "Tianditu" in base_layers and "Hillshade" in base_layers
         page.wait_for_function(
@@ -135,6 +108,18 @@ def test_sign_in_map_live_alarm_workflow_and_camera_view(browser, tmp_path: Path
             return n;
         }""")
         assert red > 50  # the cross-border detection's box and label
+        lines = page.evaluate("""() => {
+            const c = document.getElementById('cam-canvas');
+            const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+            let horizon = 0, sky = 0;
+            for (let i = 0; i < d.length; i += 4) {
+                const [r, g, b, a] = [d[i], d[i + 1], d[i + 2], d[i + 3]];
+                if (a > 150 && r > 100 && r < 150 && g > 170 && g < 220 && b > 230) horizon++;
+                if (a > 60 && a < 170 && r > 240 && g > 240 && b > 240) sky++;
+            }
+            return { horizon, sky };
+        }""")
+        assert lines["horizon"] > 200 and lines["sky"] > 500, lines  # horizon and skyline drawn
         page.screenshot(path=str(SHOTS / "camera.png"))
         # clicking the picture locates the pixel and marks it on the map
         cu, cv = s.px["inside"]
@@ -158,15 +143,6 @@ def test_sign_in_map_live_alarm_workflow_and_camera_view(browser, tmp_path: Path
         )
         assert "→ pixel" in page.inner_text("#cam-pick")
         assert dialogs == [] and errors == [], (dialogs, errors)
-
-
-def _sign_in(page, base: str, user: str, password: str) -> None:  # type: ignore[no-untyped-def]
-    """Open the page and sign in."""
-    page.goto(f"{base}/")
-    page.fill("input[name=username]", user)
-    page.fill("input[name=password]", password)
-    page.click("button[type=submit]")
-    page.wait_for_selector("body[data-ready='1']", timeout=15000)
 
 
 def test_admin_pages_and_roles(browser, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
@@ -194,7 +170,10 @@ def test_admin_pages_and_roles(browser, tmp_path: Path) -> None:  # type: ignore
         page = browser.new_page(viewport={"width": 1600, "height": 900})
         errors: list[str] = []
         page.on("pageerror", lambda e: errors.append(str(e)))
-        _sign_in(page, base, "root", "a long enough password")
+        sign_in(page, base, "root", "a long enough password")
+        # the cross-border detection posted before sign-in is on the map, in its colour
+        dot = page.locator("path.det-marker")
+        assert dot.count() == 1 and dot.get_attribute("fill") == "#ff5a5a"
         page.click("button[data-tab=admin]")
         page.fill("#key-form input[name=name]", "detector-2")
         page.click("#key-form button")
@@ -234,7 +213,7 @@ def test_admin_pages_and_roles(browser, tmp_path: Path) -> None:  # type: ignore
         page.screenshot(path=str(SHOTS / "admin.png"))
         # a viewer: no admin tab, no workflow buttons
         viewer = browser.new_page()
-        _sign_in(viewer, base, "vera", "a long enough password")
+        sign_in(viewer, base, "vera", "a long enough password")
         viewer.click("button[data-tab=alarms]")
         assert viewer.locator("#admin-tab").is_hidden()
         assert viewer.locator("#alarm-table tr[data-alarm]").count() == 1
@@ -256,6 +235,6 @@ def test_fresh_install_with_no_data_signs_in(browser, tmp_path: Path) -> None:  
         errors: list[str] = []
         page.on("pageerror", lambda e: errors.append(str(e)))
         page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
-        _sign_in(page, base, "first", "a long enough password")
+        sign_in(page, base, "first", "a long enough password")
         assert page.locator("#mine-list li").count() == 0
         assert errors == []

@@ -9,7 +9,7 @@ import pytest
 
 from app.geo.camera import CameraModel, Intrinsics, Mount
 from app.geo.dem import prepare_dem
-from app.geo.overlay import footprint, polygon_overlay
+from app.geo.overlay import footprint, horizon, polygon_overlay, skyline
 from app.geo.spatial import Sigmas, locate
 from tests.conftest import DEMS
 from tests.geo.helpers import site_for, synthetic_grid
@@ -111,3 +111,42 @@ def test_ridge_hides_the_far_part_of_a_boundary() -> None:
     assert vis[right].mean() < 0.05
     assert ((pts[:, 0] >= -0.5) & (pts[:, 0] <= 1919.5)).all()
     assert math.isfinite(pts.sum())
+
+
+def test_horizon_is_the_level_line_and_moves_with_tilt_and_roll() -> None:
+    intr = Intrinsics.linear(1500, 1500, 959.5, 539.5)
+    for tilt, roll in ((-5.0, 0.0), (-8.0, 4.0), (3.0, -2.0)):
+        cam = CameraModel.at_ptz(intr, Mount(roll_deg=roll), 40.0, tilt, 1.0, 1920, 1080)
+        lines = horizon(cam)
+        assert len(lines) == 1
+        pts = np.array(lines[0]["points"])
+        # every pixel on it looks exactly level, and it spans the frame from edge to edge
+        assert np.abs(cam.pixels_to_rays(pts)[:, 2]).max() < 1e-3
+        assert pts[:, 0].min() < 1 and pts[:, 0].max() > 1918
+        # looking down puts the horizon above the centre row, looking up below it
+        centre_v = np.interp(959.5, pts[:, 0], pts[:, 1])
+        assert (centre_v < 539.5) == (tilt < 0)
+        assert centre_v == pytest.approx(539.5 + 1500 * math.tan(math.radians(tilt)), abs=1.5)
+    steep = CameraModel.at_ptz(intr, Mount(), 40.0, -60.0, 1.0, 1920, 1080)
+    assert horizon(steep) == []  # out of frame
+
+
+def test_skyline_separates_terrain_from_sky() -> None:
+    grid = prepare_dem((DEMS / "aletsch_aster_25m_epsg21781.tif").read_bytes(), 0).grid
+    from app.geo.crs import WGS84, transformer
+
+    lon, lat = 8.0937, 46.4285
+    x, y = transformer(WGS84, grid.crs).transform(lon, lat)
+    hc = float(grid.sample(np.array([x]), np.array([y]))[0]) + 30
+    cam = CameraModel.at_ptz(
+        Intrinsics.linear(1800, 1800, 959.5, 539.5), Mount(), 270.0, 2.0, 1.0, 1920, 1080
+    )
+    site = site_for(grid, lon, lat, hc)
+    line = skyline(site, cam)
+    assert len(line) > 40
+    from app.geo.raycast import LOCATED
+
+    pts = np.array(line)
+    above = site.cast(cam.pixels_to_rays(pts - np.array([0.0, 2.0]))).status
+    below = site.cast(cam.pixels_to_rays(pts + np.array([0.0, 2.0]))).status
+    assert (above != LOCATED).mean() > 0.95 and (below == LOCATED).mean() > 0.95
