@@ -11,7 +11,8 @@ COPY pyproject.toml README.md alembic.ini ./
 COPY app ./app
 COPY migrations ./migrations
 COPY static ./static
-RUN pip install --no-cache-dir . \
+# editable: app/ stays next to static/ and migrations/, which it finds relative to itself
+RUN pip install --no-cache-dir -e . \
  && useradd --system --uid 10001 pitwatch \
  && mkdir -p /data && chown pitwatch /data
 

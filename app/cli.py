@@ -172,6 +172,69 @@ def cmd_worker(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_demo(args: argparse.Namespace) -> int:
+    """The demo site, served, with the camera simulator; or just write the demo video."""
+    from pathlib import Path
+
+    if args.write_video:
+        from app.demo.video import write_video
+
+        out = write_video(Path(args.write_video), seconds=args.video_seconds)
+        print(f"wrote {out.video} ({out.frames} frames), {out.truth} and {out.ptz}")
+        return 0
+    from app.demo.run import run_demo
+
+    return run_demo(
+        Path(args.data_dir),
+        host=args.host,
+        port=args.port,
+        reset=args.reset,
+        speed=args.speed,
+        interval_s=args.interval,
+        duration_s=args.duration,
+    )
+
+
+def cmd_detect(args: argparse.Namespace) -> int:
+    """The reference detector client."""
+    import os
+    from datetime import datetime
+    from pathlib import Path
+
+    from app.detect.run import Options, parse_ptz, run
+
+    key = args.key or os.environ.get("PITWATCH_API_KEY")
+    if not key:
+        print("error: give --key or set PITWATCH_API_KEY (an ingest key)", file=sys.stderr)
+        return 2
+    try:
+        opts = Options(
+            source=args.source,
+            server=args.server,
+            api_key=key,
+            camera_id=args.camera_id,
+            backend=args.backend,
+            ptz=parse_ptz(args.ptz, args.ptz_file),
+            weights=Path(args.weights) if args.weights else None,
+            classes=tuple(c.strip() for c in args.classes.split(",") if c.strip()),
+            motion_class=args.motion_class,
+            queue_dir=Path(args.queue_dir) if args.queue_dir else None,
+            start=datetime.fromisoformat(args.start_time) if args.start_time else None,
+            fps=args.fps,
+            frame_interval_s=args.frame_interval,
+            max_frames=args.max_frames,
+        )
+        up = run(opts)
+    except (ValueError, OSError, RuntimeError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.results:
+        import json
+
+        Path(args.results).write_text(json.dumps(up.stats.results))
+    return 0 if up.pending() == 0 else 1
+
+
 def _redact(url: str) -> str:
     """A URL with any password hidden."""
     if "@" in url and "://" in url:
@@ -210,6 +273,35 @@ def build_parser() -> argparse.ArgumentParser:
     w = sub.add_parser("worker", help="deliver webhooks (for deployments with separate workers)")
     w.add_argument("--name", help="worker name in the delivery log")
     w.set_defaults(func=cmd_worker)
+    d = sub.add_parser("demo", help="a synthetic site on SQLite with simulated cameras, served")
+    d.add_argument("--data-dir", default="pitwatch-demo", help="where the demo keeps its data")
+    d.add_argument("--host", default="127.0.0.1")
+    d.add_argument("--port", type=int, default=8000)
+    d.add_argument("--reset", action="store_true", help="delete the demo data and start over")
+    d.add_argument("--speed", type=float, default=1.0, help="script time per wall-clock second")
+    d.add_argument("--interval", type=float, default=2.0, help="seconds between frames")
+    d.add_argument("--duration", type=float, help="stop after this many seconds")
+    d.add_argument("--write-video", metavar="DIR", help="only write the demo video and its truth")
+    d.add_argument("--video-seconds", type=float, default=12.0)
+    d.set_defaults(func=cmd_demo)
+    t = sub.add_parser("detect", help="the reference detector client: find equipment, post it")
+    t.add_argument("source", help="video file, rtsp:// or http:// stream, or a folder of images")
+    t.add_argument("--server", default="http://127.0.0.1:8000", help="PitWatch base URL")
+    t.add_argument("--key", help="ingest API key (better: PITWATCH_API_KEY in the environment)")
+    t.add_argument("--camera-id", type=int, required=True)
+    t.add_argument("--backend", choices=["motion", "onnx"], default="motion")
+    t.add_argument("--ptz", help="fixed PTZ as pan,tilt,zoom")
+    t.add_argument("--ptz-file", help="fixed PTZ as a JSON file (images may have sidecars)")
+    t.add_argument("--weights", help="ONNX weights (YOLOv5/v8 layout) for --backend onnx")
+    t.add_argument("--classes", default="excavator,truck,bulldozer", help="ONNX class names")
+    t.add_argument("--motion-class", default="excavator", help="class reported for motion")
+    t.add_argument("--queue-dir", help="disk queue kept while the server is unreachable")
+    t.add_argument("--start-time", help="ISO time of a file's first frame (default: now)")
+    t.add_argument("--fps", type=float, default=1.0, help="frame rate of an image folder")
+    t.add_argument("--frame-interval", type=float, default=1.0, help="min s between frames sent")
+    t.add_argument("--max-frames", type=int)
+    t.add_argument("--results", help="write the server's answers (JSON) here")
+    t.set_defaults(func=cmd_detect)
     c = sub.add_parser(
         "calibrate-intrinsics", help="Zhang's method on calibration images (writes JSON)"
     )

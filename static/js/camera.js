@@ -90,12 +90,14 @@ export async function showCamera(state, id) {
   }
   drawHorizon(ctx, ov);
   const since = new Date(new Date(f.captured_at).getTime() - 60000).toISOString();
-  const dets = (await api(`/detections?${new URLSearchParams({ camera_id: id, since, limit: 200 })}`)).items
-    .filter((d) => d.frame_id === f.frame_id || Math.abs(new Date(d.captured_at) - new Date(f.captured_at)) < 5000);
+  const near = (await api(`/detections?${new URLSearchParams({ camera_id: id, since, limit: 200 })}`)).items;
+  // the frame's own detections; for a frame posted without any, those within 5 s of it
+  const own = near.filter((d) => d.frame_id === f.frame_id);
+  const dets = own.length ? own : near.filter((d) => Math.abs(new Date(d.captured_at) - new Date(f.captured_at)) < 5000);
   drawDetections(ctx, dets);
   state.shownFrame = f;
   state.shownCamera = id;
-  info.replaceChildren(el("span", {}, `${state.cameras.get(id)?.name ?? id}: pan ${f.ptz.pan}, tilt ${f.ptz.tilt}, zoom ${f.ptz.zoom}`));
+  info.replaceChildren(el("span", {}, `${state.cameras.get(id)?.name ?? id}: pan ${f.ptz.pan.toFixed(2)}°, tilt ${f.ptz.tilt.toFixed(2)}°, zoom ${f.ptz.zoom}`));
   canvas.onclick = async (ev) => {
     // the clicked pixel, in frame pixels (the canvas is shown scaled)
     const r = canvas.getBoundingClientRect();

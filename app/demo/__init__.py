@@ -1,0 +1,1 @@
+"""The demo site: procedural terrain, scripted equipment, a camera simulator."""

@@ -1,0 +1,133 @@
+"""`pitwatch demo`: a synthetic site on SQLite, the server, and the camera simulator."""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import shutil
+import threading
+import time
+from pathlib import Path
+
+import httpx
+
+from app.config import Settings
+
+USERS = (("admin", "admin"), ("supervisor", "supervisor"))
+KEY_NAMES = ("demo-setup", "demo-simulator")
+
+
+def credentials(demo_dir: Path) -> dict[str, str]:
+    """The demo users' passwords: made once, kept (owner-only) in the demo folder."""
+    p = demo_dir / "credentials.json"
+    if p.exists():
+        return json.loads(p.read_text())  # type: ignore[no-any-return]
+    creds = {u: secrets.token_urlsafe(9) for u, _ in USERS}
+    p.write_text(json.dumps(creds))
+    os.chmod(p, 0o600)
+    return creds
+
+
+def prepare_database(url: str, creds: dict[str, str]) -> tuple[str, str]:
+    """Migrate; make the demo users; fresh setup (admin) and simulator (ingest) keys, the
+    previous run's keys revoked. Returns the two keys."""
+    from sqlalchemy import select
+
+    from app.db.engine import make_engine, make_session_factory
+    from app.db.migrate import upgrade
+    from app.db.models import ApiKey, User
+    from app.services.auth import create_api_key, create_user, revoke_api_key
+
+    upgrade(url)
+    engine = make_engine(url)
+    with make_session_factory(engine)() as s:
+        for name, role in USERS:
+            if s.scalar(select(User).where(User.username == name)) is None:
+                create_user(s, name, role, creds[name], "demo")
+        for old in s.scalars(select(ApiKey).where(ApiKey.name.in_(KEY_NAMES))):
+            if old.revoked_at is None:
+                revoke_api_key(s, old.id, "demo")
+        _, admin_key = create_api_key(s, KEY_NAMES[0], ["admin"], "demo")
+        _, ingest_key = create_api_key(s, KEY_NAMES[1], ["ingest"], "demo")
+        s.commit()
+    engine.dispose()
+    return admin_key, ingest_key
+
+
+def wait_up(base: str, timeout_s: float = 30.0) -> None:
+    """Until the server answers its health check."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        try:
+            if httpx.get(f"{base}/api/v1/health", timeout=2).status_code == 200:
+                return
+        except httpx.TransportError:
+            pass
+        time.sleep(0.2)
+    raise RuntimeError(f"the server at {base} did not come up")
+
+
+def run_demo(
+    data_dir: Path,
+    host: str = "127.0.0.1",
+    port: int = 8000,
+    reset: bool = False,
+    speed: float = 1.0,
+    interval_s: float = 2.0,
+    duration_s: float | None = None,
+) -> int:
+    """Build or reuse the demo site, serve it and run the simulator until Ctrl-C."""
+    import uvicorn
+
+    from app.demo.render import world_for
+    from app.demo.simulator import Simulator
+    from app.demo.site import ensure_site
+    from app.detect.uplink import Uplink
+    from app.main import create_app
+
+    demo_dir = data_dir.resolve()
+    if reset and demo_dir.exists():
+        shutil.rmtree(demo_dir)
+    demo_dir.mkdir(parents=True, exist_ok=True)
+    url = f"sqlite:///{demo_dir / 'pitwatch-demo.db'}"
+    base = f"http://{host}:{port}"
+    creds = credentials(demo_dir)
+    admin_key, ingest_key = prepare_database(url, creds)
+    settings = Settings(data_dir=demo_dir, database_url=url, host=host, port=port, public_url=base)
+    server = uvicorn.Server(
+        uvicorn.Config(create_app(settings), host=host, port=port, log_level="warning")
+    )
+    thread = threading.Thread(target=server.run, name="pitwatch-server", daemon=True)
+    thread.start()
+    stop = threading.Event()
+    uplink = None
+    try:
+        wait_up(base)
+        world = world_for()
+        with httpx.Client(
+            base_url=base, headers={"Authorization": f"Bearer {admin_key}"}, timeout=60
+        ) as c:
+            ids = ensure_site(c, world)
+        print(
+            f"\nPitWatch demo: open {base}/\n"
+            f"  sign in as supervisor / {creds['supervisor']}   (or admin / {creds['admin']})\n"
+            f"  data: {demo_dir}   (pitwatch demo --reset starts over)\n"
+            "  two tower cameras send frames and detections; alarms open within a minute or two\n"
+            "  Ctrl-C stops everything\n",
+            flush=True,
+        )
+        uplink = Uplink(base, ingest_key, demo_dir / "uplink-queue")
+        sim = Simulator(world, ids.camera_ids, uplink, interval_s=interval_s, speed=speed)
+        if duration_s is not None:
+            threading.Timer(duration_s, stop.set).start()
+        sim.run(stop)
+    except KeyboardInterrupt:
+        print("\nstopping…", flush=True)
+    finally:
+        stop.set()
+        if uplink:
+            uplink.close()
+        server.should_exit = True
+        thread.join(timeout=15)
+    return 0

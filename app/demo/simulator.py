@@ -1,0 +1,111 @@
+"""The camera simulator: each tower camera renders what it sees and posts frames and
+detections through the public HTTP API with an ingest key, as a real detector would."""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+from datetime import UTC, datetime, timedelta
+
+import cv2
+import numpy as np
+
+from app.demo.render import View, World, background, draw, view
+from app.demo.scenario import CAMERAS, CameraSpec, Machine, machines
+from app.detect.uplink import Item, Uplink
+
+
+@dataclass
+class SimCamera:
+    """A simulated camera and its cached preset backgrounds."""
+
+    spec: CameraSpec
+    camera_id: int
+    views: dict[int, tuple[View, np.ndarray]] = field(default_factory=dict)
+
+    def preset_index(self, t: float) -> int:
+        """Which preset the camera is at `t` seconds into the script (it cycles)."""
+        total = sum(p.dwell_s for p in self.spec.presets)
+        s = t % total
+        for i, p in enumerate(self.spec.presets):
+            if s < p.dwell_s:
+                return i
+            s -= p.dwell_s
+        return 0
+
+    def at(self, world: World, t: float) -> tuple[View, np.ndarray]:
+        """The view and its rendered terrain at time `t` (rendered once per preset)."""
+        i = self.preset_index(t)
+        if i not in self.views:
+            v = view(world, self.spec, self.spec.presets[i])
+            self.views[i] = (v, background(world, v))
+        return self.views[i]
+
+
+def render(world: World, cam: SimCamera, fleet: list[Machine], t: float):  # type: ignore[no-untyped-def]
+    """One frame at script time `t`: the picture, the view and the machines drawn."""
+    v, bg = cam.at(world, t)
+    img = bg.copy()
+    drawn = draw(world, v, img, [(m, *m.at(t)) for m in fleet])
+    return img, v, drawn
+
+
+class Simulator:
+    """Drives every camera: a frame every `interval_s`, detections for what it shows."""
+
+    def __init__(
+        self,
+        world: World,
+        camera_ids: list[int],
+        uplink: Uplink,
+        interval_s: float = 2.0,
+        speed: float = 1.0,
+    ) -> None:
+        self.world = world
+        self.cams = [SimCamera(s, i) for s, i in zip(CAMERAS, camera_ids, strict=True)]
+        self.fleet = machines()
+        self.uplink = uplink
+        self.interval_s = interval_s
+        self.speed = speed
+        self.frames = 0
+
+    def tick(self, t: float, when: datetime) -> None:
+        """Render and post one frame per camera at script time `t`."""
+        for cam in self.cams:
+            img, v, drawn = render(self.world, cam, self.fleet, t)
+            ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 82])
+            assert ok
+            objects = [
+                {
+                    "class": d.machine.cls,
+                    "confidence": 0.9,
+                    "bbox": [round(x, 1) for x in d.bbox],
+                    "track_id": d.machine.name,
+                }
+                for d in drawn
+            ]
+            p = v.preset
+            self.uplink.send(
+                Item(
+                    cam.camera_id,
+                    when.isoformat(),
+                    {"pan": p.pan, "tilt": p.tilt, "zoom": p.zoom},
+                    objects,
+                    jpg.tobytes(),
+                )
+            )
+            self.frames += 1
+
+    def run(self, stop: threading.Event, start: datetime | None = None) -> None:
+        """Tick in real time (times `speed` for the script) until `stop` is set."""
+        t0 = start or datetime.now(UTC)
+        k = 0
+        while not stop.is_set():
+            wall = k * self.interval_s
+            self.tick(wall * self.speed, t0 + timedelta(seconds=wall))
+            k += 1
+            delay = (
+                t0 + timedelta(seconds=k * self.interval_s) - datetime.now(UTC)
+            ).total_seconds()
+            if delay > 0:
+                stop.wait(delay)

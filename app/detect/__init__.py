@@ -1,0 +1,1 @@
+"""The reference detector client: sources, detector backends, and the uplink to PitWatch."""

@@ -1,0 +1,88 @@
+"""`pitwatch demo` end to end: the site is built through the API, both cameras post
+frames and detections, the scripted crossing opens an alarm; a second run reuses the
+site and Ctrl-C stops it cleanly; --reset starts over."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from tests.servers import free_port
+
+
+def _demo(data: Path, port: int, *extra: str) -> subprocess.Popen[str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PITWATCH_")}
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "app.cli",
+            "demo",
+            "--data-dir",
+            str(data),
+            "--port",
+            str(port),
+            *extra,
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+
+
+def _query(db: Path, sql: str) -> list[tuple]:  # type: ignore[type-arg]
+    with sqlite3.connect(db) as c:
+        return c.execute(sql).fetchall()
+
+
+def test_demo_runs_the_site_and_stops_on_ctrl_c(tmp_path: Path) -> None:
+    data = tmp_path / "demo"
+    port = free_port()
+    p = _demo(data, port, "--duration", "30", "--speed", "4", "--interval", "1")
+    out, _ = p.communicate(timeout=180)
+    assert p.returncode == 0, out
+    assert f"open http://127.0.0.1:{port}/" in out
+    password = re.search(r"sign in as supervisor / (\S+)", out).group(1)  # type: ignore[union-attr]
+    db = data / "pitwatch-demo.db"
+    assert _query(db, "select count(*) from mines") == [(3,)]
+    per_cam = dict(_query(db, "select camera_id, count(*) from frames group by camera_id"))
+    assert len(per_cam) == 2 and min(per_cam.values()) >= 15, per_cam
+    kinds = {k for (k,) in _query(db, "select kind from alarms")}
+    assert "cross_border" in kinds, kinds
+    rel = dict(_query(db, "select relation, count(*) from detections group by relation"))
+    assert rel.get("inside", 0) > 0 and rel.get("cross_border", 0) > 0, rel
+    # a second run reuses the site and the sign-in; Ctrl-C stops everything
+    p = _demo(data, port)
+    lines = []
+    deadline = time.monotonic() + 120
+    assert p.stdout is not None
+    while time.monotonic() < deadline:
+        line = p.stdout.readline()
+        lines.append(line)
+        if "Ctrl-C stops everything" in line:
+            break
+    time.sleep(3)
+    p.send_signal(signal.SIGINT)
+    rest, _ = p.communicate(timeout=30)
+    out2 = "".join(lines) + rest
+    assert p.returncode == 0, out2
+    assert f"supervisor / {password}" in out2 and "stopping" in out2
+    assert _query(db, "select count(*) from mines") == [(3,)]
+    assert _query(db, "select count(*) from cameras") == [(2,)]
+    # the first run's keys were revoked when the second started
+    revoked = _query(db, "select count(*) from api_keys where revoked_at is not null")
+    assert revoked == [(2,)]
+
+    # --reset starts over: new sign-in, an empty alarm list
+    p = _demo(data, port, "--reset", "--duration", "1")
+    out3, _ = p.communicate(timeout=180)
+    assert p.returncode == 0, out3
+    assert f"supervisor / {password}" not in out3
+    assert _query(db, "select count(*) from alarms") == [(0,)]
