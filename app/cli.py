@@ -184,15 +184,19 @@ def cmd_demo(args: argparse.Namespace) -> int:
         return 0
     from app.demo.run import run_demo
 
-    return run_demo(
-        Path(args.data_dir),
-        host=args.host,
-        port=args.port,
-        reset=args.reset,
-        speed=args.speed,
-        interval_s=args.interval,
-        duration_s=args.duration,
-    )
+    try:
+        return run_demo(
+            Path(args.data_dir),
+            host=args.host,
+            port=args.port,
+            reset=args.reset,
+            speed=args.speed,
+            interval_s=args.interval,
+            duration_s=args.duration,
+        )
+    except RuntimeError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
 
 
 def cmd_detect(args: argparse.Namespace) -> int:

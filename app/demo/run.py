@@ -55,10 +55,12 @@ def prepare_database(url: str, creds: dict[str, str]) -> tuple[str, str]:
     return admin_key, ingest_key
 
 
-def wait_up(base: str, timeout_s: float = 30.0) -> None:
-    """Until the server answers its health check."""
+def wait_up(base: str, server: threading.Thread, timeout_s: float = 30.0) -> None:
+    """Until the server answers its health check (an error if its thread ends first)."""
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
+        if not server.is_alive():
+            raise RuntimeError(f"the server could not start on {base} (is the port in use?)")
         try:
             if httpx.get(f"{base}/api/v1/health", timeout=2).status_code == 200:
                 return
@@ -103,7 +105,7 @@ def run_demo(
     stop = threading.Event()
     uplink = None
     try:
-        wait_up(base)
+        wait_up(base, thread)
         world = world_for()
         with httpx.Client(
             base_url=base, headers={"Authorization": f"Bearer {admin_key}"}, timeout=60

@@ -86,3 +86,14 @@ def test_demo_runs_the_site_and_stops_on_ctrl_c(tmp_path: Path) -> None:
     assert p.returncode == 0, out3
     assert f"supervisor / {password}" not in out3
     assert _query(db, "select count(*) from alarms") == [(0,)]
+
+
+def test_demo_says_when_its_port_is_taken(tmp_path: Path) -> None:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        p = _demo(tmp_path / "demo", s.getsockname()[1], "--duration", "1")
+        out, _ = p.communicate(timeout=120)
+    assert p.returncode == 2 and "is the port in use?" in out, out
