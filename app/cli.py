@@ -205,7 +205,7 @@ def cmd_detect(args: argparse.Namespace) -> int:
     from datetime import datetime
     from pathlib import Path
 
-    from app.detect.run import Options, parse_ptz, run
+    from app.detect.run import Options, parse_ptz, parse_ptz_track, run
 
     key = args.key or os.environ.get("PITWATCH_API_KEY")
     if not key:
@@ -219,6 +219,7 @@ def cmd_detect(args: argparse.Namespace) -> int:
             camera_id=args.camera_id,
             backend=args.backend,
             ptz=parse_ptz(args.ptz, args.ptz_file),
+            ptz_track=parse_ptz_track(args.ptz_file),
             weights=Path(args.weights) if args.weights else None,
             classes=tuple(c.strip() for c in args.classes.split(",") if c.strip()),
             motion_class=args.motion_class,
@@ -295,7 +296,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--camera-id", type=int, required=True)
     t.add_argument("--backend", choices=["motion", "onnx"], default="motion")
     t.add_argument("--ptz", help="fixed PTZ as pan,tilt,zoom")
-    t.add_argument("--ptz-file", help="fixed PTZ as a JSON file (images may have sidecars)")
+    t.add_argument(
+        "--ptz-file", help="PTZ as JSON (fixed) or JSON lines (.jsonl, one per video frame)"
+    )
     t.add_argument("--weights", help="ONNX weights (YOLOv5/v8 layout) for --backend onnx")
     t.add_argument("--classes", default="excavator,truck,bulldozer", help="ONNX class names")
     t.add_argument("--motion-class", default="excavator", help="class reported for motion")

@@ -25,6 +25,7 @@ class Options:
     camera_id: int
     backend: str = "motion"
     ptz: dict[str, float] | None = None
+    ptz_track: tuple[dict[str, float], ...] = ()  # per video frame (JSON lines), last one holds
     weights: Path | None = None
     classes: tuple[str, ...] = ("excavator", "truck", "bulldozer")
     motion_class: str = "excavator"
@@ -36,11 +37,25 @@ class Options:
     drain_timeout_s: float = 60.0
 
 
+def _ptz_of(d: dict) -> dict[str, float]:  # type: ignore[type-arg]
+    try:
+        return {k: float(d[k]) for k in ("pan", "tilt", "zoom")}
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"a PTZ needs numeric pan, tilt and zoom: {d!r}") from exc
+
+
+def parse_ptz_track(file: str | None) -> tuple[dict[str, float], ...]:
+    """Per-frame PTZ from a JSON-lines file (line i is frame i)."""
+    if not file or not file.endswith(".jsonl"):
+        return ()
+    lines = [ln for ln in Path(file).read_text().splitlines() if ln.strip()]
+    return tuple(_ptz_of(json.loads(ln)) for ln in lines)
+
+
 def parse_ptz(text: str | None, file: str | None) -> dict[str, float] | None:
     """PTZ from `pan,tilt,zoom` or a JSON file {"pan", "tilt", "zoom"}."""
-    if file:
-        d = json.loads(Path(file).read_text())
-        return {k: float(d[k]) for k in ("pan", "tilt", "zoom")}
+    if file and not file.endswith(".jsonl"):
+        return _ptz_of(json.loads(Path(file).read_text()))
     if text:
         parts = [float(x) for x in text.split(",")]
         if len(parts) != 3:
@@ -69,7 +84,8 @@ def run(o: Options, log=print) -> Uplink:  # type: ignore[no-untyped-def]
     last_frame_at: datetime | None = None
     n = 0
     for f in open_source(o.source, o.start, o.fps):
-        ptz = f.ptz or o.ptz
+        track = o.ptz_track[min(f.index, len(o.ptz_track) - 1)] if o.ptz_track else None
+        ptz = f.ptz or track or o.ptz
         if ptz is None:
             raise ValueError(f"no PTZ for {f.name}: give --ptz, --ptz-file or a sidecar JSON")
         if last_ptz is not None and ptz != last_ptz and hasattr(det, "reset"):
