@@ -3,13 +3,14 @@ shaded, equipment drawn where it stands, sized by range and hidden behind terrai
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 from scipy.ndimage import map_coordinates
 
-from app.demo.scenario import CameraSpec, Machine, Preset, lonlat, utm
+from app.demo.scenario import CameraSpec, Machine, Preset, aim, lonlat, utm
 from app.demo.terrain import Terrain
 from app.geo.camera import CameraModel, Intrinsics, Mount
 from app.geo.dem import DemGrid, prepare_dem
@@ -73,6 +74,13 @@ class View:
 def camera_height(world: World, spec: CameraSpec) -> float:
     """Mast top in the DEM datum (the server computes the same)."""
     return world.ground(spec.e, spec.n) + spec.mast_m
+
+
+def look_at(world: World, spec: CameraSpec, e: float, n: float, zoom: float) -> Preset:
+    """The PTZ that puts the ground at a place in the middle of the picture."""
+    drop = camera_height(world, spec) - world.ground(e, n)
+    dist = math.hypot(e - spec.e, n - spec.n)
+    return Preset(aim(spec.e, spec.n, e, n), -math.degrees(math.atan2(drop, dist)), zoom)
 
 
 def intrinsics(spec: CameraSpec) -> Intrinsics:

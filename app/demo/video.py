@@ -4,15 +4,14 @@ for trying a detector client against (`pitwatch demo --write-video DIR`)."""
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import cv2
 
-from app.demo.render import World, background, camera_height, draw, view, world_for
-from app.demo.scenario import CAMERAS, Machine, Preset, aim
+from app.demo.render import background, draw, look_at, view, world_for
+from app.demo.scenario import CAMERAS, Machine
 
 FPS = 10.0
 # Tower A zoomed in on open ground south-west of the pit; the machine drives east at 4 m/s
@@ -21,14 +20,6 @@ TARGET = (-200.0, -200.0)
 PATH = [(-250.0, -200.0), (-150.0, -200.0)]
 ZOOM = 4.0
 ENTER_S = 2.0
-
-
-def preset(world: World) -> Preset:
-    """The PTZ that centres the target."""
-    e, n = TARGET
-    drop = camera_height(world, CAMERA) - world.ground(e, n)
-    dist = math.hypot(e - CAMERA.e, n - CAMERA.n)
-    return Preset(aim(CAMERA.e, CAMERA.n, e, n), -math.degrees(math.atan2(drop, dist)), ZOOM)
 
 
 @dataclass(frozen=True)
@@ -46,7 +37,7 @@ def write_video(out_dir: Path, seconds: float = 12.0, start: datetime | None = N
     `ptz.json` (the camera's fixed PTZ)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     world = world_for()
-    p = preset(world)
+    p = look_at(world, CAMERA, *TARGET, ZOOM)
     v = view(world, CAMERA, p)
     bg = background(world, v)
     machine = Machine("EX-V", "excavator", PATH, 4.0, loop=True)

@@ -1,5 +1,6 @@
 // Polygon editing on the map: drag a vertex to move it, click a midpoint handle to add
 // one, right-click a vertex to remove it; while drawing, map clicks append vertices.
+// Every part of a MultiPolygon is editable at once; holes are kept as they are.
 import * as L from "/static/vendor/leaflet/leaflet-src.esm.js";
 import { el } from "./dom.js";
 import { getMap, editLayer } from "./map.js";
@@ -10,24 +11,28 @@ export function editing() { return session !== null; }
 
 const handle = (cls) => L.divIcon({ className: "", html: `<div class="${cls}"></div>`, iconSize: [12, 12] });
 
-function redraw() {
-  const s = session;
-  const layer = editLayer();
-  layer.clearLayers();
-  if (s.ring.length >= 2) L.polygon(s.ring, { color: "#ffc04d", weight: 2, dashArray: "4 4", fillOpacity: 0.1 }).addTo(layer);
-  s.ring.forEach((ll, i) => {
+function drawPart(layer, ring, closed) {
+  if (ring.length >= 2) L.polygon(ring, { color: "#ffc04d", weight: 2, dashArray: "4 4", fillOpacity: 0.1 }).addTo(layer);
+  ring.forEach((ll, i) => {
     const m = L.marker(ll, { draggable: true, icon: handle("vertex"), title: `vertex ${i + 1}` }).addTo(layer);
-    m.on("drag", (e) => { s.ring[i] = e.target.getLatLng(); });
+    m.on("drag", (e) => { ring[i] = e.target.getLatLng(); });
     m.on("dragend", redraw);
-    m.on("contextmenu", () => { if (s.ring.length > 3) { s.ring.splice(i, 1); redraw(); } });
-    if (s.ring.length >= 3 || i + 1 < s.ring.length) {
-      const nx = s.ring[(i + 1) % s.ring.length];
+    m.on("contextmenu", () => { if (ring.length > 3) { ring.splice(i, 1); redraw(); } });
+    if (closed || i + 1 < ring.length) {
+      const nx = ring[(i + 1) % ring.length];
       const mid = L.latLng((ll.lat + nx.lat) / 2, (ll.lng + nx.lng) / 2);
       L.marker(mid, { icon: handle("midpoint"), title: "add a vertex here" }).addTo(layer)
-        .on("click", () => { s.ring.splice(i + 1, 0, mid); redraw(); });
+        .on("click", () => { ring.splice(i + 1, 0, mid); redraw(); });
     }
   });
-  s.count.textContent = `${s.ring.length} vertices`;
+}
+
+function redraw() {
+  const layer = editLayer();
+  layer.clearLayers();
+  for (const p of session.parts) drawPart(layer, p.ring, p.ring.length >= 3);
+  const n = session.parts.reduce((k, p) => k + p.ring.length, 0);
+  session.count.textContent = `${n} vertices${session.parts.length > 1 ? ` in ${session.parts.length} parts` : ""}`;
 }
 
 function finish() {
@@ -37,39 +42,48 @@ function finish() {
   session = null;
 }
 
-// Edit (or, with no geometry, draw) a polygon. Resolves with a GeoJSON Polygon or null.
+const toLatLngs = (ring) => ring.slice(0, -1).map(([lon, lat]) => L.latLng(lat, lon));
+
+function toGeometry(parts) {
+  const polys = parts.map((p) => {
+    const outer = p.ring.map((q) => [q.lng, q.lat]);
+    outer.push(outer[0]);
+    return [outer, ...p.holes];
+  });
+  return polys.length === 1 ? { type: "Polygon", coordinates: polys[0] } : { type: "MultiPolygon", coordinates: polys };
+}
+
+// Edit (or, with no geometry, draw) a polygon. Resolves with GeoJSON geometry or null.
 export function editPolygon(title, geometry = null) {
   if (session) finish();
   const map = getMap();
-  let ring = [];
-  let holes = [];
-  if (geometry) {
-    if (geometry.type !== "Polygon") {
-      return Promise.reject(new Error(`a ${geometry.type} cannot be edited on the map; import a file instead`));
-    }
-    ring = geometry.coordinates[0].slice(0, -1).map(([lon, lat]) => L.latLng(lat, lon));
-    holes = geometry.coordinates.slice(1);
-  }
+  let parts = [];
+  if (geometry?.type === "Polygon") parts = [geometry.coordinates];
+  else if (geometry?.type === "MultiPolygon") parts = geometry.coordinates;
+  else if (geometry) return Promise.reject(new Error(`a ${geometry.type} cannot be edited on the map`));
+  parts = parts.map((rings) => ({ ring: toLatLngs(rings[0]), holes: rings.slice(1) }));
+  const drawing = !geometry;
+  if (drawing) parts = [{ ring: [], holes: [] }];
   return new Promise((resolve) => {
     const count = el("span", { class: "muted" });
     const msg = el("span", { class: "error" });
     const save = () => {
-      if (session.ring.length < 3) { msg.textContent = "a polygon needs at least 3 vertices"; return; }
-      const outer = session.ring.map((p) => [p.lng, p.lat]);
-      outer.push(outer[0]);
+      if (session.parts.some((p) => p.ring.length < 3)) { msg.textContent = "a polygon needs at least 3 vertices"; return; }
+      const g = toGeometry(session.parts);
       finish();
-      resolve({ type: "Polygon", coordinates: [outer, ...holes] });
+      resolve(g);
     };
     const bar = el("div", { id: "edit-bar" },
       el("strong", {}, title), " ",
-      el("span", { class: "muted" }, geometry ? "drag vertices, click ◦ to add, right-click to remove" : "click the map to place vertices"), " ",
+      el("span", { class: "muted" }, drawing ? "click the map to place vertices" : "drag vertices, click ◦ to add, right-click to remove"), " ",
       count, " ", el("button", { type: "button", id: "edit-save", onclick: save }, "Save"),
       el("button", { type: "button", id: "edit-cancel", onclick: () => { finish(); resolve(null); } }, "Cancel"), msg);
     document.getElementById("tab-map").append(bar);
-    const onMapClick = (e) => { if (!geometry) { session.ring.push(e.latlng); redraw(); } };
-    session = { ring, bar, count, onMapClick };
+    const onMapClick = (e) => { if (drawing) { session.parts[0].ring.push(e.latlng); redraw(); } };
+    session = { parts, bar, count, onMapClick };
     map.on("click", onMapClick);
     redraw();
-    if (ring.length) map.fitBounds(L.latLngBounds(ring).pad(0.4), { animate: false });
+    const all = parts.flatMap((p) => p.ring);
+    if (all.length) map.fitBounds(L.latLngBounds(all).pad(0.4), { animate: false });
   });
 }

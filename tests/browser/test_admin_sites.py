@@ -96,6 +96,45 @@ def test_admin_draws_a_zone_edits_a_licence_and_sets_up_a_camera(browser, tmp_pa
         # one vertex inserted after the second; the ring still closes on the moved first one
         assert a0[1] == b0[1] and a0[3:-1] == b0[2:-1] and a0[-1] == a0[0]
 
+        # a two-part licence: both parts are edited at once and it stays a MultiPolygon
+        sq = [[8.060, 46.420], [8.064, 46.420], [8.064, 46.423], [8.060, 46.423], [8.060, 46.420]]
+        far = [[x + 0.01, y] for x, y in sq]
+        r = c.post(
+            "/api/v1/mines",
+            headers=ADMIN,
+            json={
+                "name": "Two pits",
+                "licence_no": "TP-2",
+                "licensed_area": {"type": "MultiPolygon", "coordinates": [[sq], [far]]},
+            },
+        )
+        assert r.status_code == 201, r.text
+        two = r.json()["id"]
+        page.reload()
+        page.wait_for_selector("body[data-ready='1']", timeout=15000)
+        page.click("button[data-tab=admin]")
+        page.locator("#admin-mine-list li", has_text="TP-2").get_by_text("Edit area").click()
+        page.locator("#edit-bar").wait_for()
+        assert page.locator(".vertex").count() == 8
+        assert "in 2 parts" in page.inner_text("#edit-bar")
+        v = page.locator(".vertex").nth(5).bounding_box()  # second part, second vertex
+        x, y = v["x"] + v["width"] / 2, v["y"] + v["height"] / 2
+        page.mouse.move(x, y)
+        page.mouse.down()
+        page.mouse.move(x + 20, y - 20, steps=5)
+        page.mouse.up()
+        page.click("#edit-save")
+        page.wait_for_function("document.querySelectorAll('#edit-bar').length === 0")
+        for _ in range(50):
+            got = c.get(f"/api/v1/mines/{two}", headers=ADMIN).json()["licensed_area"]
+            if got["coordinates"][1][0] != far:
+                break
+            page.wait_for_timeout(100)
+        assert got["type"] == "MultiPolygon" and got["coordinates"][0] == [sq]
+        moved = got["coordinates"][1][0]
+        assert moved[1][0] > far[1][0] and moved[1][1] > far[1][1]  # north-east
+        assert moved[0] == far[0] and moved[2:] == far[2:]
+
         # a camera: position picked on the map, the DEM and a watched mine chosen
         page.click("#camera-new")
         page.fill("#camera-form input[name=name]", "Tower <b>2</b>")
