@@ -2,6 +2,7 @@
 // updates over /events, acknowledge and resolve with a note.
 import { api } from "./api.js";
 import { el, when } from "./dom.js";
+import { showAlarm } from "./map.js";
 
 const rows = new Map();
 let state;
@@ -34,7 +35,9 @@ async function act(id, what, disposition) {
   const note = document.querySelector(`tr[data-alarm="${id}"] .note`)?.value ?? "";
   const body = what === "resolve" ? { disposition, note } : { note };
   try {
-    upsert(await api(`/alarms/${id}/${what}`, { method: "POST", body }), false);
+    const a = await api(`/alarms/${id}/${what}`, { method: "POST", body });
+    upsert(a, false);
+    showAlarm(a);
   } catch (e) {
     document.querySelector(`tr[data-alarm="${id}"] .actions`)?.append(el("span", { class: "error" }, ` ${e.message}`));
   }

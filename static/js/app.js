@@ -1,7 +1,7 @@
 // Entry point: sign-in, tabs, live events.
 import { api } from "./api.js";
 import { el } from "./dom.js";
-import { initMap, addAlarmMarker, getMap, refreshDetections } from "./map.js";
+import { initMap, showAlarm, showCameraView, getMap, refreshDetections } from "./map.js";
 import { loadAlarms, upsert, beep } from "./alarms.js";
 import { showCamera, markPixel } from "./camera.js";
 import { showDetail } from "./detail.js";
@@ -35,15 +35,18 @@ function live() {
   es.addEventListener("alarm.raised", (e) => {
     const a = JSON.parse(e.data);
     upsert(a, true);
-    addAlarmMarker(a);
-    const c = document.getElementById("open-count");
-    c.textContent = String(Number(c.textContent) + 1);
+    showAlarm(a);
     beep();
   });
-  es.addEventListener("alarm.updated", (e) => upsert(JSON.parse(e.data), false));
+  es.addEventListener("alarm.updated", (e) => {
+    const a = JSON.parse(e.data);
+    upsert(a, false);
+    if (a.status) showAlarm(a);
+  });
   es.addEventListener("camera.frame", (e) => {
     const f = JSON.parse(e.data);
     soon(refreshDetections, 3000);
+    showCameraView(state.cameras.get(f.camera_id), f.ptz);
     const sel = document.getElementById("cam-select");
     if (!document.getElementById("tab-camera").hidden && Number(sel.value) === f.camera_id) showCamera(state, f.camera_id);
   });

@@ -8,6 +8,9 @@ import { ellipse, wedge } from "./geo.js";
 
 let map;
 const layers = {};
+const cameraViews = new Map(); // camera id -> { key, shapes: [footprint, wedge] }
+const alarmMarkers = new Map(); // open alarm id -> { marker, mineId }
+const mineShapes = new Map(); // mine id -> { layer, mine }
 export const RELATION = {
   inside: "#54d18a", near_boundary: "#ffc04d", cross_border: "#ff5a5a", illegal_mining: "#ff5a5a",
   expired_licence: "#ff8fb1", restricted_zone: "#c77dff", uncertain: "#9fb3c3", ignored: "#9fb3c3",
@@ -57,12 +60,16 @@ export async function refreshMap(state) {
   state.cameras = new Map(cams.items.map((c) => [c.id, c]));
   const openMines = new Set(alarms.items.map((a) => a.mine_id).filter((x) => x));
   for (const k of ["mines", "zones", "cameras", "footprints", "alarms"]) layers[k].clearLayers();
+  mineShapes.clear();
+  cameraViews.clear();
+  alarmMarkers.clear();
   const list = document.getElementById("mine-list");
   list.replaceChildren();
   for (const m of mines.items) {
     const g = L.geoJSON(m.licensed_area, { style: mineStyle(m, openMines) });
     g.bindTooltip(() => el("span", {}, `${m.name} (${m.licence_no})`));
     g.addTo(layers.mines);
+    mineShapes.set(m.id, { layer: g, mine: m });
     const state_ = openMines.has(m.id) ? "open alarm" : m.licence_valid_today ? "" : "licence expired";
     list.append(el("li", { "data-mine": m.id, onclick: () => map.fitBounds(g.getBounds().pad(0.3)) },
       m.name, " ", el("small", {}, m.licence_no), state_ ? el("small", { class: "warn" }, ` ${state_}`) : ""));
@@ -75,35 +82,48 @@ export async function refreshMap(state) {
   clist.replaceChildren();
   await Promise.all(cams.items.map((c) => drawCamera(c, clist)));
   for (const a of alarms.items) addAlarmMarker(a);
-  document.getElementById("open-count").textContent = String(alarms.items.length);
   await refreshDetections();
 }
 
 async function drawCamera(c, clist) {
   L.circleMarker([c.latitude, c.longitude], { radius: 7, color: "#7cc4ff", fillOpacity: 0.9, className: "camera-marker" })
     .bindTooltip(() => el("span", {}, c.name)).addTo(layers.cameras);
-  const li = el("li", { "data-camera": c.id }, c.name);
-  clist.append(li);
+  clist.append(el("li", { "data-camera": c.id }, c.name, el("small", { class: "muted view" })));
   let f;
   try {
     if (!c.last_activity_at) throw new Error("never sent anything");
     f = await api(`/cameras/${c.id}/frames/latest`);
   } catch {
-    li.append(el("small", { class: "muted" }, " no frame yet"));
+    clist.querySelector(`li[data-camera="${c.id}"] .view`).textContent = " no frame yet";
     return;
   }
+  await showCameraView(c, f.ptz);
+}
+
+// the camera's footprint and view wedge for a PTZ (kept until the PTZ changes)
+export async function showCameraView(c, ptz) {
+  if (!c) return;
+  const key = `${ptz.pan}/${ptz.tilt}/${ptz.zoom}`;
+  const known = cameraViews.get(c.id);
+  if (known?.key === key) return;
+  const entry = { key, shapes: known?.shapes ?? [] };
+  cameraViews.set(c.id, entry);
+  const out = document.querySelector(`#camera-list li[data-camera="${c.id}"] .view`);
   try {
-    const fp = await api(`/cameras/${c.id}/footprint?${new URLSearchParams(f.ptz)}`);
-    L.geoJSON(fp, { style: { color: "#7cc4ff", weight: 1, fillOpacity: 0.08 } }).addTo(layers.footprints);
+    const fp = await api(`/cameras/${c.id}/footprint?${new URLSearchParams(ptz)}`);
+    if (cameraViews.get(c.id) !== entry) return; // a newer PTZ arrived meanwhile
+    for (const s of entry.shapes) s.remove();
     const p = fp.properties;
-    const r = Math.min(c.max_range_m, 1500);
-    L.polygon(wedge(c.latitude, c.longitude, p.azimuth_deg, p.hfov_deg, r),
-      { color: "#7cc4ff", weight: 2, fillOpacity: 0.35, className: "camera-wedge" })
-      .bindTooltip(() => el("span", {}, `${c.name}: looking ${Math.round(p.azimuth_deg)}°, ${p.hfov_deg.toFixed(1)}° wide`))
-      .addTo(layers.cameras);
-    li.append(el("small", { class: "muted" }, ` ${Math.round(p.azimuth_deg)}°`));
+    entry.shapes = [
+      L.geoJSON(fp, { style: { color: "#7cc4ff", weight: 1, fillOpacity: 0.08 } }).addTo(layers.footprints),
+      L.polygon(wedge(c.latitude, c.longitude, p.azimuth_deg, p.hfov_deg, Math.min(c.max_range_m, 1500)),
+        { color: "#7cc4ff", weight: 2, fillOpacity: 0.35, className: "camera-wedge" })
+        .bindTooltip(() => el("span", {}, `${c.name}: looking ${Math.round(p.azimuth_deg)}°, ${p.hfov_deg.toFixed(1)}° wide`))
+        .addTo(layers.cameras),
+    ];
+    if (out) out.textContent = ` ${Math.round(p.azimuth_deg)}°`;
   } catch (e) {
-    li.append(el("small", { class: "muted" }, ` ${e.message}`));
+    if (out) out.textContent = ` ${e.message}`;
   }
 }
 
@@ -120,11 +140,27 @@ export async function refreshDetections() {
   }
 }
 
-export function addAlarmMarker(a) {
-  const icon = L.divIcon({ className: "", html: '<div class="alarm-marker"></div>', iconSize: [14, 14] });
-  L.marker([a.latitude, a.longitude], { icon, title: `alarm ${a.id}` })
-    .bindTooltip(() => el("span", {}, `alarm ${a.id}: ${a.kind}`)).addTo(layers.alarms);
+function restyle() {
+  // mines with an open alarm red, the open-alarm badge
+  const open = new Set([...alarmMarkers.values()].map((x) => x.mineId).filter((x) => x));
+  for (const { layer, mine } of mineShapes.values()) layer.setStyle(mineStyle(mine, open));
+  document.getElementById("open-count").textContent = String(alarmMarkers.size);
 }
+
+// an alarm on the map while it is open; gone once acknowledged or resolved
+export function showAlarm(a) {
+  alarmMarkers.get(a.id)?.marker.remove();
+  alarmMarkers.delete(a.id);
+  if (a.status === "open" && a.latitude != null) {
+    const icon = L.divIcon({ className: "", html: '<div class="alarm-marker"></div>', iconSize: [14, 14] });
+    const marker = L.marker([a.latitude, a.longitude], { icon, title: `alarm ${a.id}` })
+      .bindTooltip(() => el("span", {}, `alarm ${a.id}: ${a.kind}`)).addTo(layers.alarms);
+    alarmMarkers.set(a.id, { marker, mineId: a.mine_id });
+  }
+  restyle();
+}
+
+function addAlarmMarker(a) { showAlarm({ ...a, status: "open" }); }
 
 export function markPoint(lat, lon, u) {
   layers.picked.clearLayers();

@@ -8,7 +8,17 @@ import httpx
 
 from tests.browser.conftest import SHOTS, XSS, sign_in
 from tests.conftest import ADMIN
-from tests.ingest_helpers import batch, box, fast_alarms, make_site, post_frame, raise_alarm, t0
+from tests.ingest_helpers import (
+    PTZ,
+    batch,
+    box,
+    fast_alarms,
+    jpeg,
+    make_site,
+    post_frame,
+    raise_alarm,
+    t0,
+)
 from tests.servers import running_server, server_env
 
 
@@ -59,10 +69,17 @@ def test_sign_in_map_live_alarm_workflow_and_camera_view(browser, tmp_path: Path
         row = page.locator(f"tr[data-alarm='{alarm_id}']")
         row.wait_for(timeout=2000)  # live over /events, no reload
         assert "cross_border" in row.inner_text() and "open" in row.inner_text()
+        # on the map: a marker, the mine turns red, the badge counts it
+        assert page.locator(".alarm-marker").count() == 1
+        assert page.inner_text("#open-count") == "1"
+        assert page.locator(".leaflet-overlay-pane path[stroke='#ff5a5a']").count() == 1
         row.locator("button.ack").click()
         page.locator(f"tr[data-alarm='{alarm_id}'] .st-acknowledged").wait_for(timeout=5000)
         page.locator(f"tr[data-alarm='{alarm_id}'] button.false").click()
         page.locator(f"tr[data-alarm='{alarm_id}'] .st-resolved").wait_for(timeout=5000)
+        page.wait_for_function("document.querySelectorAll('.alarm-marker').length === 0")
+        assert page.inner_text("#open-count") == "0"
+        assert page.locator(".leaflet-overlay-pane path[stroke='#ff5a5a']").count() == 0
         got = c.get(f"/api/v1/alarms/{alarm_id}", headers=ADMIN).json()
         assert got["alarm"]["disposition"] == "false_positive"
         assert [e["actor"] for e in got["audit"]][-2:] == ["user:chen", "user:chen"]
@@ -142,6 +159,23 @@ def test_sign_in_map_live_alarm_workflow_and_camera_view(browser, tmp_path: Path
             "document.getElementById('cam-pick').textContent.startsWith('map point')", timeout=10000
         )
         assert "→ pixel" in page.inner_text("#cam-pick")
+        # the camera turns: its wedge and footprint follow the new frame's PTZ, live
+        r = c.post(
+            f"/api/v1/cameras/{s.camera_id}/frames",
+            headers=ADMIN,
+            data={
+                "captured_at": t0().isoformat(),
+                **{k: str(v) for k, v in PTZ.items()},
+                "pan": str(PTZ["pan"] + 25),
+            },
+            files={"file": ("f.jpg", jpeg(), "image/jpeg")},
+        )
+        assert r.status_code == 201, r.text
+        want = f"{round((PTZ['pan'] + 25) % 360)}°"
+        page.wait_for_function(
+            f"document.getElementById('camera-list').textContent.includes('{want}')", timeout=5000
+        )
+        assert page.locator("path.camera-wedge").count() == 1
         assert dialogs == [] and errors == [], (dialogs, errors)
 
 
