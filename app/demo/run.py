@@ -96,7 +96,15 @@ def run_demo(
     base = f"http://{host}:{port}"
     creds = credentials(demo_dir)
     admin_key, ingest_key = prepare_database(url, creds)
-    settings = Settings(data_dir=demo_dir, database_url=url, host=host, port=port, public_url=base)
+    # frames every few seconds from two cameras: keep ten minutes of them, not a day
+    settings = Settings(
+        data_dir=demo_dir,
+        database_url=url,
+        host=host,
+        port=port,
+        public_url=base,
+        frame_ttl_s=600,
+    )
     server = uvicorn.Server(
         uvicorn.Config(create_app(settings), host=host, port=port, log_level="warning")
     )
