@@ -80,10 +80,18 @@ def run(o: Options, log=print) -> Uplink:  # type: ignore[no-untyped-def]
     """Process the whole source; returns the uplink (its stats and what is still queued)."""
     det = _backend(o)
     up = Uplink(o.server, o.api_key, o.queue_dir, keep_results=True)
+    try:
+        _loop(o, det, up)
+    except KeyboardInterrupt:
+        log("interrupted: delivering what is queued", file=sys.stderr)
+    return _drain(o, up, log)
+
+
+def _loop(o: Options, det, up: Uplink) -> None:  # type: ignore[no-untyped-def]
+    """Detect and send, frame by frame."""
     last_ptz: dict[str, float] | None = None
     last_frame_at: datetime | None = None
-    n = 0
-    for f in open_source(o.source, o.start, o.fps):
+    for n, f in enumerate(open_source(o.source, o.start, o.fps), start=1):
         track = o.ptz_track[min(f.index, len(o.ptz_track) - 1)] if o.ptz_track else None
         ptz = f.ptz or track or o.ptz
         if ptz is None:
@@ -112,16 +120,21 @@ def run(o: Options, log=print) -> Uplink:  # type: ignore[no-untyped-def]
             up.send(Item(o.camera_id, f.captured_at.isoformat(), ptz, objects, jpeg))
         else:
             up.flush()
-        n += 1
+        up.stats.read = n
         if o.max_frames and n >= o.max_frames:
             break
+
+
+def _drain(o: Options, up: Uplink, log) -> Uplink:  # type: ignore[no-untyped-def]
+    """Deliver what is left (for up to drain_timeout_s) and report."""
     end = time.monotonic() + o.drain_timeout_s
     while not up.flush() and time.monotonic() < end:
         time.sleep(min(1.0, max(0.0, up.retry_at - time.monotonic())))
     left = up.pending()
     log(
-        f"{n} frames read, {up.stats.sent} detections and {up.stats.frames} frames posted, "
-        f"{up.stats.rejected} refused, {up.stats.retries} retries, {left} still queued"
+        f"{up.stats.read} frames read, {up.stats.sent} detections and "
+        f"{up.stats.frames} frames posted, {up.stats.rejected} refused, "
+        f"{up.stats.retries} retries, {left} still queued"
         + (f" in {o.queue_dir}" if left and o.queue_dir else ""),
         file=sys.stderr,
     )

@@ -4,6 +4,7 @@ with OpenCV; each frame with its capture time and, where a sidecar gives it, its
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
@@ -53,33 +54,47 @@ def from_folder(folder: Path, start: datetime, fps: float) -> Iterator[Frame]:
         yield Frame(i, img, when, ptz, p.name)
 
 
-def from_capture(spec: str, start: datetime | None) -> Iterator[Frame]:
+def from_capture(
+    spec: str, start: datetime | None, reconnect_s: float | None = None
+) -> Iterator[Frame]:
     """A video file or stream through cv2.VideoCapture. Files: time from start + position;
-    streams (no start given): the wall clock at reading."""
-    cap = cv2.VideoCapture(spec)
-    if not cap.isOpened():
-        raise OSError(f"cannot open video source {spec!r}")
-    fps = cap.get(cv2.CAP_PROP_FPS) or 10.0
+    streams (no start given): the wall clock at reading. With `reconnect_s`, a stream that
+    fails or ends is opened again after that many seconds (doubling up to a minute)."""
     i = 0
-    try:
-        while True:
-            ok, img = cap.read()
-            if not ok:
-                return
-            when = start + timedelta(seconds=i / fps) if start else datetime.now(UTC)
-            yield Frame(i, img, when, None, f"{spec}#{i}")
-            i += 1
-    finally:
-        cap.release()
+    delay = reconnect_s or 0.0
+    while True:
+        cap = cv2.VideoCapture(spec)
+        if not cap.isOpened():
+            if reconnect_s is None:
+                raise OSError(f"cannot open video source {spec!r}")
+        else:
+            fps = cap.get(cv2.CAP_PROP_FPS) or 10.0
+            try:
+                while True:
+                    ok, img = cap.read()
+                    if not ok:
+                        break
+                    when = start + timedelta(seconds=i / fps) if start else datetime.now(UTC)
+                    yield Frame(i, img, when, None, f"{spec}#{i}")
+                    i += 1
+                    delay = reconnect_s or 0.0
+            finally:
+                cap.release()
+        if reconnect_s is None:
+            return
+        time.sleep(delay)
+        delay = min(60.0, max(delay * 2, 0.5))
 
 
-def open_source(spec: str, start: datetime | None = None, fps: float = 1.0) -> Iterator[Frame]:
-    """Frames from a folder, a file or a stream URL."""
+def open_source(
+    spec: str, start: datetime | None = None, fps: float = 1.0, reconnect_s: float = 2.0
+) -> Iterator[Frame]:
+    """Frames from a folder, a file or a stream URL (streams reconnect when they drop)."""
     p = Path(spec)
     if p.is_dir():
         return from_folder(p, start or datetime.now(UTC), fps)
     if not p.exists() and "://" not in spec:
         raise FileNotFoundError(f"no such file, folder or stream: {spec}")
-    if p.exists() and start is None:
-        start = datetime.now(UTC)
-    return from_capture(spec, start)
+    if p.exists():
+        return from_capture(spec, start or datetime.now(UTC))
+    return from_capture(spec, start, reconnect_s)

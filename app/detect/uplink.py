@@ -35,6 +35,7 @@ class Item:
 class Stats:
     """What the uplink has done."""
 
+    read: int = 0  # frames read by the client
     sent: int = 0
     frames: int = 0
     retries: int = 0
