@@ -66,6 +66,7 @@ class Uplink:
         self.memory: list[Item] = []
         self.max_backoff_s = max_backoff_s
         self.backoff_s = 0.0
+        self.retry_after_s = 0.0  # what the server asked for with its last refusal
         self.retry_at = 0.0
         self.stats = Stats()
         self.keep_results = keep_results
@@ -128,27 +129,22 @@ class Uplink:
             self.memory.append(item)
         self.flush()
 
-    def flush(self, wait: bool = False) -> bool:
-        """Deliver queued items in order; False if some are left (server unreachable).
-        With `wait`, sleep through the backoff instead of returning."""
-        while True:
-            if time.monotonic() < self.retry_at:
-                if not wait:
-                    return False
-                time.sleep(self.retry_at - time.monotonic())
-            items = self._load() if self.queue_dir else [(None, i) for i in list(self.memory)]
-            if not items:
-                return True
-            for _, item in items:
-                outcome = self._deliver(item)
-                if outcome == "retry":
-                    self.stats.retries += 1
-                    self.backoff_s = min(self.max_backoff_s, max(1.0, self.backoff_s * 2))
-                    self.retry_at = time.monotonic() + self.backoff_s
-                    break
-                self.backoff_s = 0.0
-            else:
-                return True
+    def flush(self) -> bool:
+        """Deliver queued items in order; False if some are left (server unreachable, or
+        still backing off after the last failure)."""
+        if time.monotonic() < self.retry_at:
+            return False
+        items = self._load() if self.queue_dir else [(None, i) for i in list(self.memory)]
+        for _, item in items:
+            if self._deliver(item) == "retry":
+                self.stats.retries += 1
+                doubled = min(self.max_backoff_s, max(1.0, self.backoff_s * 2))
+                self.backoff_s = max(doubled, self.retry_after_s)
+                self.retry_after_s = 0.0
+                self.retry_at = time.monotonic() + self.backoff_s
+                return False
+            self.backoff_s = 0.0
+        return True
 
     def _deliver(self, item: Item) -> str:
         """POST one item: 'done', 'rejected' or 'retry'."""
@@ -200,7 +196,7 @@ class Uplink:
         if r.status_code in TRANSIENT:
             after = r.headers.get("Retry-After")
             if after and after.isdigit():
-                self.backoff_s = max(self.backoff_s, float(after) / 2)
+                self.retry_after_s = float(after)
             return "retry"
         self.stats.rejected += 1
         self._drop(item, self.last_error)
