@@ -4,23 +4,12 @@ scores thresholded, non-maximum suppression, boxes mapped back to the picture.""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from app.detect.motion import CentroidTracker
-
-
-@dataclass(frozen=True)
-class Detection:
-    """A detected object in picture pixels."""
-
-    bbox: tuple[float, float, float, float]
-    cls: str
-    confidence: float
-    track_id: str
+from app.detect.tracking import Box, CentroidTracker
 
 
 def letterbox(image: np.ndarray, size: int) -> tuple[np.ndarray, float, float, float]:
@@ -28,9 +17,8 @@ def letterbox(image: np.ndarray, size: int) -> tuple[np.ndarray, float, float, f
     h, w = image.shape[:2]
     s = min(size / w, size / h)
     nw, nh = int(round(w * s)), int(round(h * s))
-    px, py = (size - nw) / 2, (size - nh) / 2
     out = np.full((size, size, 3), 114, np.uint8)
-    x0, y0 = int(round(px - 0.1)), int(round(py - 0.1))
+    x0, y0 = (size - nw) // 2, (size - nh) // 2
     out[y0 : y0 + nh, x0 : x0 + nw] = cv2.resize(image, (nw, nh), interpolation=cv2.INTER_LINEAR)
     return out, s, float(x0), float(y0)
 
@@ -77,7 +65,11 @@ class OnnxDetector:
         self.classes, self.conf, self.iou = classes, conf, iou
         self.tracker = CentroidTracker()
 
-    def detect(self, image: np.ndarray) -> list[Detection]:
+    def reset(self) -> None:
+        """Forget the tracks (the camera moved to another PTZ)."""
+        self.tracker = CentroidTracker()
+
+    def detect(self, image: np.ndarray) -> list[Box]:
         """Objects in a BGR picture."""
         sq, s, px, py = letterbox(image, self.size)
         blob = cv2.cvtColor(sq, cv2.COLOR_BGR2RGB).astype(np.float32).transpose(2, 0, 1)[None] / 255
@@ -101,4 +93,4 @@ class OnnxDetector:
             y2 = float(np.clip((y + bh - py) / s, -0.5, h - 0.5))
             found.append(((x1, y1, x2, y2), self.classes[int(cls[k])], float(scores[k])))
         ids = self.tracker.update([((b[0] + b[2]) / 2, (b[1] + b[3]) / 2) for b, _, _ in found])
-        return [Detection(b, c, p, f"o{i}") for (b, c, p), i in zip(found, ids, strict=True)]
+        return [Box(b, f"o{i}", c, p) for (b, c, p), i in zip(found, ids, strict=True)]

@@ -96,16 +96,16 @@ def _loop(o: Options, det, up: Uplink) -> None:  # type: ignore[no-untyped-def]
         ptz = f.ptz or track or o.ptz
         if ptz is None:
             raise ValueError(f"no PTZ for {f.name}: give --ptz, --ptz-file or a sidecar JSON")
-        if last_ptz is not None and ptz != last_ptz and hasattr(det, "reset"):
-            det.reset()  # the camera moved: the background must be learnt again
+        if last_ptz is not None and ptz != last_ptz:
+            det.reset()  # the camera moved: background and tracks start again
         last_ptz = ptz
         found = det.detect(f.image)
         objects = [
             {
-                "class": getattr(b, "cls", o.motion_class),
+                "class": b.cls or o.motion_class,
                 "bbox": [round(x, 2) for x in b.bbox],
                 "track_id": b.track_id,
-                **({"confidence": round(b.confidence, 3)} if hasattr(b, "confidence") else {}),
+                **({"confidence": round(b.confidence, 3)} if b.confidence is not None else {}),
             }
             for b in found
         ]
