@@ -199,6 +199,13 @@ class CameraModel:
             uv[front] = pts.reshape(-1, 2)
         return uv, depth
 
+    def view_angles(self) -> tuple[float, float, float]:
+        """Azimuth and elevation of the optical axis and the horizontal field of view (°)."""
+        e, n, u = self.r[2]  # the camera's z axis in ENU
+        az = math.degrees(math.atan2(e, n)) % 360.0
+        el = math.degrees(math.asin(max(-1.0, min(1.0, u))))
+        return az, el, math.degrees(2 * math.atan(self.width / 2 / self.k[0, 0]))
+
     def in_frame(self, uv: np.ndarray) -> np.ndarray:
         """True for pixels inside the image (pixel centres 0..W-1, edges at ±0.5)."""
         u, v = uv[:, 0], uv[:, 1]

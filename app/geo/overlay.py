@@ -150,9 +150,7 @@ def polygon_overlay(
 
 def horizon(cam: CameraModel, samples: int = 181) -> list[dict[str, Any]]:
     """The level line through the camera (elevation 0°) in pixels, where it is in frame."""
-    axis = cam.r[2]
-    az0 = np.arctan2(axis[0], axis[1])
-    az = az0 + np.linspace(-np.pi / 2, np.pi / 2, samples)
+    az = np.radians(cam.view_angles()[0]) + np.linspace(-np.pi / 2, np.pi / 2, samples)
     dirs = np.column_stack([np.sin(az), np.cos(az), np.zeros(samples)])
     uv, depth = cam.project_enu(dirs)
     ok = _trustworthy(cam, uv, depth)

@@ -10,7 +10,7 @@ from sqlalchemy.orm import Session
 from app.db.ingest_models import Detection, Frame
 from app.errors import ConflictError, NotFoundError
 from app.services.alarms import get_alarm
-from app.services.spatial import overlay, view
+from app.services.spatial import overlay_items, view
 
 COLORS = {  # BGR
     "licensed_area": (60, 200, 60),
@@ -48,7 +48,7 @@ def render(session: Session, alarm_id: int) -> bytes:
     img = cv2.imdecode(np.frombuffer(frame.jpeg, np.uint8), cv2.IMREAD_COLOR)
     try:
         v = view(session, frame.camera_id, frame.pan, frame.tilt, frame.zoom)
-        _polylines(img, overlay(session, v)["items"])
+        _polylines(img, overlay_items(session, v))
     except ConflictError:
         pass  # the camera lost its calibration: the picture is still evidence
     if det is not None:

@@ -178,12 +178,8 @@ def footprint_geojson(v: View) -> dict[str, Any]:
     """The ground seen by the frame as a GeoJSON Feature."""
     poly = footprint(v.site, v.model)
     props = poly.pop("properties", {})
-    axis = v.model.r[2]  # the optical axis in ENU
-    view = {
-        "azimuth_deg": round(float(np.degrees(np.arctan2(axis[0], axis[1]))) % 360.0, 3),
-        "elevation_deg": round(float(np.degrees(np.arcsin(np.clip(axis[2], -1, 1)))), 3),
-        "hfov_deg": round(float(np.degrees(2 * np.arctan(v.model.width / 2 / v.model.k[0, 0]))), 3),
-    }
+    az, el, hfov = v.model.view_angles()
+    view = {"azimuth_deg": round(az, 3), "elevation_deg": round(el, 3), "hfov_deg": round(hfov, 3)}
     return {
         "type": "Feature",
         "geometry": poly,
@@ -191,9 +187,8 @@ def footprint_geojson(v: View) -> dict[str, Any]:
     }
 
 
-def overlay(session: Session, v: View) -> dict[str, Any]:
-    """Licensed areas of the camera's mines and all restricted zones as pixel polylines,
-    the level horizon and the terrain skyline."""
+def overlay_items(session: Session, v: View) -> list[dict[str, Any]]:
+    """Licensed areas of the camera's mines and all restricted zones as pixel polylines."""
     items = []
     for m in v.camera.mines:
         items.append(
@@ -213,11 +208,16 @@ def overlay(session: Session, v: View) -> dict[str, Any]:
                 "polylines": polygon_overlay(v.site, v.model, rings_of(z.area)),
             }
         )
+    return items
+
+
+def overlay(session: Session, v: View) -> dict[str, Any]:
+    """The boundaries (`overlay_items`), the level horizon and the terrain skyline."""
     return {
         "camera_id": v.camera.id,
         "image_width": v.model.width,
         "image_height": v.model.height,
-        "items": items,
+        "items": overlay_items(session, v),
         "horizon": horizon(v.model),
         "skyline": skyline(v.site, v.model),
     }
