@@ -23,7 +23,7 @@ import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tests.servers import free_port
+from tests.servers import demo_process, free_port
 
 
 def _env() -> dict[str, str]:
@@ -42,23 +42,7 @@ def demo_run(tmp: Path) -> tuple[float, float, float]:
     """Seconds to the banner, the first frame and the first alarm."""
     data, port = tmp / "demo", free_port()
     t0 = time.perf_counter()
-    p = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "app.cli",
-            "demo",
-            "--data-dir",
-            str(data),
-            "--port",
-            str(port),
-            "--reset",
-        ],
-        env=_env(),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
+    p = demo_process(data, port, "--reset")
     assert p.stdout is not None
     banner = frame = alarm = float("nan")
     try:

@@ -21,6 +21,20 @@ import pytest
 from tests.conftest import ADMIN, ADMIN_KEY, ROOT
 
 
+def demo_process(data: Path, port: int, *extra: str) -> subprocess.Popen[str]:
+    """`pitwatch demo` in a subprocess (no PITWATCH_ settings inherited), output piped."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PITWATCH_")}
+    cmd = [sys.executable, "-m", "app.cli", "demo", "--data-dir", str(data), "--port", str(port)]
+    return subprocess.Popen(
+        [*cmd, *extra],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+
+
 def free_port() -> int:
     """An unused TCP port on loopback."""
     with socket.socket() as s:

@@ -29,6 +29,7 @@ class World:
     """The terrain, as the server will store it, and its shading inputs."""
 
     heights: Terrain
+    tiff: bytes  # the GeoTIFF the server is given
     grid: DemGrid
     cast: CastTerrain
     normal_z: np.ndarray  # (rows, cols) cosine of the sun angle, float32
@@ -38,7 +39,8 @@ class World:
     @staticmethod
     def build(heights: Terrain) -> World:
         """Prepare the DEM exactly as an upload would be prepared."""
-        grid = prepare_dem(heights.geotiff()).grid
+        tiff = heights.geotiff()
+        grid = prepare_dem(tiff).grid
         z = grid.heights.astype(float)
         gy, gx = np.gradient(z, heights.cell_m)
         normal = np.dstack([-gx, gy, np.ones_like(z)])  # rows run south: d/dnorth = -gy
@@ -48,6 +50,7 @@ class World:
         tex = (tex - tex.min()) / (np.ptp(tex) or 1.0)
         return World(
             heights,
+            tiff,
             grid,
             CastTerrain.from_grid(grid),
             np.clip(normal @ SUN, 0, 1).astype(np.float32),

@@ -44,7 +44,7 @@ def ensure_site(c: httpx.Client, world: World) -> SiteIds:
             c.post(
                 "/api/v1/dems",
                 data={"name": DEM_NAME, "height_sigma_m": "2"},
-                files={"file": ("demo.tif", world.heights.geotiff(), "image/tiff")},
+                files={"file": ("demo.tif", world.tiff, "image/tiff")},
             )
         )["id"]
     mines = _by_name(c, "/api/v1/mines")

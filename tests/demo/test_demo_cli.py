@@ -4,37 +4,13 @@ site and Ctrl-C stops it cleanly; --reset starts over."""
 
 from __future__ import annotations
 
-import os
 import re
 import signal
 import sqlite3
-import subprocess
-import sys
 import time
 from pathlib import Path
 
-from tests.servers import free_port
-
-
-def _demo(data: Path, port: int, *extra: str) -> subprocess.Popen[str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("PITWATCH_")}
-    return subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "app.cli",
-            "demo",
-            "--data-dir",
-            str(data),
-            "--port",
-            str(port),
-            *extra,
-        ],
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
+from tests.servers import demo_process, free_port
 
 
 def _query(db: Path, sql: str) -> list[tuple]:  # type: ignore[type-arg]
@@ -45,7 +21,7 @@ def _query(db: Path, sql: str) -> list[tuple]:  # type: ignore[type-arg]
 def test_demo_runs_the_site_and_stops_on_ctrl_c(tmp_path: Path) -> None:
     data = tmp_path / "demo"
     port = free_port()
-    p = _demo(data, port, "--duration", "30", "--speed", "4", "--interval", "1")
+    p = demo_process(data, port, "--duration", "30", "--speed", "4", "--interval", "1")
     out, _ = p.communicate(timeout=180)
     assert p.returncode == 0, out
     assert f"open http://127.0.0.1:{port}/" in out
@@ -59,7 +35,7 @@ def test_demo_runs_the_site_and_stops_on_ctrl_c(tmp_path: Path) -> None:
     rel = dict(_query(db, "select relation, count(*) from detections group by relation"))
     assert rel.get("inside", 0) > 0 and rel.get("cross_border", 0) > 0, rel
     # a second run reuses the site and the sign-in; Ctrl-C stops everything
-    p = _demo(data, port)
+    p = demo_process(data, port)
     lines = []
     deadline = time.monotonic() + 120
     assert p.stdout is not None
@@ -81,7 +57,7 @@ def test_demo_runs_the_site_and_stops_on_ctrl_c(tmp_path: Path) -> None:
     assert revoked == [(2,)]
 
     # --reset starts over: new sign-in, an empty alarm list
-    p = _demo(data, port, "--reset", "--duration", "1")
+    p = demo_process(data, port, "--reset", "--duration", "1")
     out3, _ = p.communicate(timeout=180)
     assert p.returncode == 0, out3
     assert f"supervisor / {password}" not in out3
@@ -94,6 +70,6 @@ def test_demo_says_when_its_port_is_taken(tmp_path: Path) -> None:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         s.listen()
-        p = _demo(tmp_path / "demo", s.getsockname()[1], "--duration", "1")
+        p = demo_process(tmp_path / "demo", s.getsockname()[1], "--duration", "1")
         out, _ = p.communicate(timeout=120)
     assert p.returncode == 2 and "is the port in use?" in out, out
