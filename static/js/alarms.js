@@ -57,6 +57,11 @@ function matches(a) {
     && (!f.since || new Date(a.opened_at) >= new Date(f.since)) && (!f.until || new Date(a.opened_at) < new Date(f.until));
 }
 
+function showCount() {
+  const n = [...rows.values()].filter(({ tr }) => !tr.hidden).length;
+  document.getElementById("alarm-count").textContent = `${n} shown${next ? ", more below" : ""}`;
+}
+
 export function upsert(a, fresh) {
   const tbody = document.querySelector("#alarm-table tbody");
   const old = rows.get(a.id);
@@ -66,6 +71,7 @@ export function upsert(a, fresh) {
   if (old) old.tr.replaceWith(tr);
   else tbody.prepend(tr);
   rows.set(a.id, { tr, data: merged });
+  showCount();
 }
 
 let generation = 0; // bumped by each reload: answers to an older filter are dropped
@@ -85,7 +91,7 @@ async function page() {
   }
   next = list.next_cursor;
   document.getElementById("alarm-more").hidden = !next;
-  document.getElementById("alarm-count").textContent = `${rows.size} shown${next ? ", more below" : ""}`;
+  showCount();
 }
 
 async function reload() {

@@ -69,6 +69,7 @@ def test_sign_in_map_live_alarm_workflow_and_camera_view(browser, tmp_path: Path
         row = page.locator(f"tr[data-alarm='{alarm_id}']")
         row.wait_for(timeout=2000)  # live over /events, no reload
         assert "cross_border" in row.inner_text() and "open" in row.inner_text()
+        assert page.inner_text("#alarm-count") == "1 shown"  # the live row is counted
         # on the map: a marker, the mine turns red, the badge counts it
         assert page.locator(".alarm-marker").count() == 1
         assert page.inner_text("#open-count") == "1"
