@@ -46,7 +46,7 @@ class LocalFrame:
     @staticmethod
     def build(grid: DemGrid, lat: float, lon: float, max_range_m: float) -> LocalFrame:
         """Build the frame and its table over the DEM's extent within `max_range_m`."""
-        aeqd = CRS.from_proj4(f"+proj=aeqd +lat_0={lat!r} +lon_0={lon!r} +ellps=WGS84 +units=m")
+        aeqd = CRS.from_proj4(f"+proj=aeqd +lat_0={lat!r} +lon_0={lon!r} +datum=WGS84 +units=m")
         to_dem = Transformer.from_crs(aeqd, grid.crs, always_xy=True)
         from_dem = Transformer.from_crs(grid.crs, aeqd, always_xy=True)
         rows, cols = grid.shape

@@ -19,9 +19,10 @@ def test_ellipse_matches_monte_carlo_on_real_terrain() -> None:
     grid = prepare_dem((DEMS / "aletsch_aster_25m_epsg21781.tif").read_bytes(), 0).grid
     from app.geo.crs import WGS84, transformer
 
-    lon, lat = 8.0937, 46.4285  # a high point; looking west the ground is 2-3 km away
-    x, y = transformer(WGS84, grid.crs).transform(lon, lat)
-    hc = float(grid.sample(np.array([x]), np.array([y]))[0]) + 30
+    # a high point (LV03 650 273 / 141 976); looking west the ground is 2-3 km away; the
+    # height is that of the ridge 160 m north-east plus 30 m (the geometry this was tuned on)
+    lon, lat = transformer(grid.crs, WGS84).transform(650_272.9, 141_975.6)
+    hc = float(grid.sample(np.array([650_351.8]), np.array([142_115.7]))[0]) + 30
     intr = Intrinsics.linear(1800, 1800, 959.5, 539.5)
     cam = CameraModel.at_ptz(intr, Mount(), 270.0, -8.0, 1.0, 1920, 1080)
     site = site_for(grid, lon, lat, hc)
