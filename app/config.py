@@ -35,6 +35,12 @@ class Settings(BaseSettings):
     cookie_secure: bool = False
     login_max_failures: int = Field(default=5, ge=1, description="failed logins allowed per window")
     login_window_s: int = Field(default=900, ge=1)
+    datum_max_error_m: float = Field(
+        default=5.0,
+        gt=0,
+        le=1000,
+        description="largest stated error of a datum transformation to WGS84 that is accepted",
+    )
     max_page_size: int = 500
     # detections, tracks and alarms (DESIGN.md §6)
     mining_classes: str = Field(

@@ -19,6 +19,7 @@ from app.api import (
     calibration_fits,
     calibrations,
     cameras,
+    datums,
     dems,
     detections,
     errors,
@@ -83,6 +84,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for module in (
         auth,
         admin,
+        datums,
         dems,
         mines,
         zones,

@@ -20,7 +20,6 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from app.geo.crs import WGS84, transformer
 from app.geo.dem import prepare_dem
 from app.geo.local import LocalFrame
 from app.geo.raycast import LOCATED, Terrain, cast_rays
@@ -45,7 +44,7 @@ def main() -> None:
 
     grid = prepare_dem(DEM.read_bytes(), 0).grid
     lon, lat = 8.0937, 46.4285  # Eggishorn ridge, 30 m mast
-    x, y = transformer(WGS84, grid.crs).transform(lon, lat)
+    x, y = grid.link.from_wgs84(lon, lat)  # the DEM's own datum transformation
     hc = float(grid.sample(np.array([x]), np.array([y]))[0]) + 30.0
     terrain = Terrain.from_grid(grid)
     frame = LocalFrame.build(grid, lat, lon, 20_000)

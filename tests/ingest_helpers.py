@@ -16,9 +16,9 @@ from tests.test_spatial_api import CAL, PTZ, _camera
 # ground points in front of the camera (pan 270, tilt -8): lon, lat
 SPOTS = {
     "inside": (8.060, 46.430),  # 384 m inside the licence square
-    "edge": (8.0655, 46.430),  # 38 m outside: within its uncertainty
+    "edge": (8.0652, 46.430),  # 15 m outside: within its uncertainty
     "cross": (8.070, 46.430),  # 384 m outside, within the 500 m radius
-    "far": (8.035, 46.440),  # 1.6 km from any licence
+    "far": (8.035, 46.442),  # about 1 km from any licence
     "expired": (8.045, 46.430),  # inside the expired licence
     "zone": (8.062, 46.4365),  # inside the restricted zone
 }
@@ -123,10 +123,15 @@ def fast_alarms(client: Any, mine_id: int) -> None:
     assert r.status_code == 200 and r.json()["alarm_inertia"] == 1, r.text
 
 
-def raise_alarm(client: Any, site: Site, track_id: str, spot: str = "cross") -> dict[str, Any]:
-    """Post one excavator at a spot now-ish; its detection (with alarm_id once alarming)."""
+def raise_alarm(
+    client: Any, site: Site, track_id: str, spot: str = "cross", at: datetime | None = None
+) -> dict[str, Any]:
+    """Post one excavator at a spot now-ish (or `at`, e.g. a frame's time); its detection
+    (with alarm_id once alarming)."""
     body = batch(
-        site, [{"class": "excavator", "bbox": box(site.px[spot]), "track_id": track_id}], t0()
+        site,
+        [{"class": "excavator", "bbox": box(site.px[spot]), "track_id": track_id}],
+        at or t0(),
     )
     r = client.post("/api/v1/detections", headers=ADMIN, json=body)
     assert r.status_code == 201, r.text

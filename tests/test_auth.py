@@ -83,7 +83,7 @@ def test_scopes_are_enforced_on_every_endpoint(client: TestClient) -> None:
         if path == "/api/v1/events":
             continue  # an allowed request would stream forever; its 401/403 are checked above
         r = client.request(method, path, headers=read)
-        reads = method == "GET" or path.endswith(("/locate", "/project"))
+        reads = method == "GET" or path.endswith(("/locate", "/project", "/datums/check"))
         wants_more = not reads or path.startswith(
             ("/api/v1/users", "/api/v1/api-keys", "/api/v1/audit", "/api/v1/webhooks")
         )

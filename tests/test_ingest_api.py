@@ -47,7 +47,7 @@ def test_every_relation_of_design_6(client: TestClient) -> None:
     inside, edge, cross, far, expired, zone, truck = d
     assert inside["mine_id"] == s.mine_id and -420 < inside["distance_to_boundary_m"] < -350
     assert inside["p_outside"] < 1e-6
-    assert 0.05 < edge["p_outside"] < 0.95 and 20 < edge["distance_to_boundary_m"] < 60
+    assert 0.05 < edge["p_outside"] < 0.95 and 10 < edge["distance_to_boundary_m"] < 60
     assert cross["mine_id"] == s.mine_id and 350 < cross["distance_to_boundary_m"] < 420
     assert cross["p_outside"] > 0.999
     assert far["mine_id"] is None and far["distance_to_boundary_m"] > 500

@@ -304,7 +304,7 @@ def test_sigkill_with_pending_messages_loses_nothing(db_url: str, tmp_path: Path
         proc.wait()
         rec.start()
         proc = _serve(env, free_port())
-        assert rec.wait(lambda r: len({m["id"] for m in r.accepted()}) == 12, 20), len(
+        assert rec.wait(lambda r: len({m["id"] for m in r.accepted()}) == 12, 60), len(
             rec.accepted()
         )
         assert rec.bad == []

@@ -5,10 +5,11 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, File, Form, Path, UploadFile
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from app.api.calibrations import CalibrationOut, IntrinsicsIn, MountIn
 from app.api.deps import DB, Admin
+from app.api.params import DatumFields
 from app.api.schemas import In, Out
 from app.geo.mount_fit import FREE_CHOICES
 from app.geo.patterns import PatternSpec
@@ -80,18 +81,38 @@ class ReferencePointIn(In):
     zoom: float = Field(gt=0, le=1e4)
     u: float = Field(ge=-1e5, le=1e5)
     v: float = Field(ge=-1e5, le=1e5)
-    latitude: float = Field(ge=-90, le=90)
-    longitude: float = Field(ge=-180, le=180)
+    latitude: float | None = Field(default=None, ge=-90, le=90)
+    longitude: float | None = Field(default=None, ge=-180, le=180)
+    x: float | None = Field(
+        default=None, ge=-1e8, le=1e8, description="easting in the body's `crs` (a GCP file)"
+    )
+    y: float | None = Field(default=None, ge=-1e8, le=1e8, description="northing in `crs`")
     height: float | None = Field(
         default=None, ge=-1000, le=10_000, description="DEM datum; default: the DEM"
     )
     label: str | None = Field(default=None, max_length=80)
 
+    @model_validator(mode="after")
+    def _one_position(self) -> ReferencePointIn:
+        """Either latitude and longitude (WGS84) or x and y (in `crs`)."""
+        geo = self.latitude is not None and self.longitude is not None
+        xy = self.x is not None and self.y is not None
+        if geo == xy or (not geo and (self.latitude, self.longitude) != (None, None)):
+            raise ValueError("give latitude and longitude (WGS84), or x and y (in crs)")
+        return self
 
-class ReferenceFitIn(In):
+
+class ReferenceFitIn(DatumFields):
     """Reference points and what to fit."""
 
     points: list[ReferencePointIn] = Field(min_length=1, max_length=500)
+    crs: str | None = Field(
+        default=None,
+        min_length=1,
+        max_length=20000,
+        description="CRS of the points' x and y (for example a surveyed GCP file in LV03 or "
+        "CGCS2000 Gauss-Kruger); its datum goes through the datum policy",
+    )
     fit: list[Free] = Field(
         default_factory=lambda: ["azimuth_offset", "tilt_offset", "roll"], min_length=1
     )

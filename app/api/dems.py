@@ -7,10 +7,12 @@ import math
 from datetime import datetime
 from typing import Annotated, Any
 
-from fastapi import APIRouter, File, Form, Path, UploadFile
+from fastapi import APIRouter, Depends, File, Form, Path, UploadFile
 from fastapi.responses import Response
+from pydantic import Field
 
 from app.api.deps import DB, Admin, Paging, Reader
+from app.api.params import DatumTransformationOut, datum_form
 from app.api.schemas import ListOf, Out
 from app.errors import InvalidError
 from app.services import dems as dem_service
@@ -37,6 +39,9 @@ class DemOut(Out):
     max_height_m: float
     nodata_fraction: float
     height_sigma_m: float
+    datum_transformation: DatumTransformationOut | None = Field(
+        description="the transformation between the DEM's CRS and WGS84, and its accuracy"
+    )
     sha256: str
     created_at: datetime
 
@@ -53,6 +58,7 @@ def upload_dem(
     db: DB,
     who: Admin,
     file: Annotated[UploadFile, File(description="a single-band GeoTIFF of heights")],
+    datum: Annotated[dict[str, Any], Depends(datum_form)],
     name: Annotated[str, Form(min_length=1, max_length=200)],
     nodata: Annotated[float | None, Form(description="height value meaning no data")] = None,
     height_sigma_m: Annotated[float, Form(gt=0, le=1000, description="1-sigma height error")] = 5.0,
@@ -61,7 +67,9 @@ def upload_dem(
     if nodata is not None and not math.isfinite(nodata):
         raise InvalidError("nodata must be a finite number", ["body", "nodata"])
     data = file.file.read()
-    dem = dem_service.create_dem(db, name, data, file.filename, nodata, who.actor, height_sigma_m)
+    dem = dem_service.create_dem(
+        db, name, data, file.filename, nodata, who.actor, height_sigma_m, datum
+    )
     db.commit()
     return _out(dem)
 

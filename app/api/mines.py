@@ -5,11 +5,12 @@ from __future__ import annotations
 from datetime import date, datetime
 from typing import Annotated, Any
 
-from fastapi import APIRouter, File, Form, Path, Query, UploadFile
+from fastapi import APIRouter, Depends, File, Form, Path, Query, UploadFile
 from fastapi.responses import Response
 from pydantic import Field
 
 from app.api.deps import DB, Admin, Paging, Reader
+from app.api.params import DatumFields, DatumTransformationOut, datum_form
 from app.api.schemas import In, ListOf, Out
 from app.errors import InvalidError
 from app.services import mine_import
@@ -26,7 +27,7 @@ class Geometry(In):
     coordinates: list[Any] = Field(min_length=1)
 
 
-class MineIn(In):
+class MineIn(DatumFields):
     """A licensed mine."""
 
     name: str = Field(min_length=1, max_length=200)
@@ -50,7 +51,7 @@ class MineIn(In):
     )
 
 
-class MinePatch(In):
+class MinePatch(DatumFields):
     """Changes to a mine; fields left out stay as they are."""
 
     name: str | None = Field(default=None, min_length=1, max_length=200)
@@ -76,6 +77,10 @@ class MineOut(Out):
     licence_valid_today: bool
     licensed_area: dict[str, Any]
     crs: str
+    datum_transformation: DatumTransformationOut | None = Field(
+        description="how `crs` was transformed to WGS84 and how accurately (null: stored "
+        "before transformations were recorded)"
+    )
     area_m2: float
     warning_band_m: float
     cross_border_radius_m: float
@@ -155,6 +160,7 @@ def import_mines(
     db: DB,
     who: Admin,
     file: Annotated[UploadFile, File(description="GeoJSON FeatureCollection or CSV")],
+    datum: Annotated[dict[str, Any], Depends(datum_form)],
     crs: Annotated[str | None, Form(max_length=20000)] = None,
     on_conflict: Annotated[str, Form(pattern="^(error|update)$")] = "error",
     xy_order: Annotated[
@@ -167,7 +173,7 @@ def import_mines(
     except UnicodeDecodeError as exc:
         raise InvalidError("file is not UTF-8 text", ["body", "file"]) from exc
     done = mine_import.import_mines(
-        db, text, file.filename or "", crs or None, on_conflict, xy_order, who.actor
+        db, text, file.filename or "", crs or None, on_conflict, xy_order, who.actor, datum
     )
     db.commit()
     return ImportOut(

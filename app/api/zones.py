@@ -11,14 +11,15 @@ from pydantic import Field
 
 from app.api.deps import DB, Admin, Paging, Reader
 from app.api.mines import Geometry
-from app.api.schemas import In, ListOf, Out
+from app.api.params import DatumFields, DatumTransformationOut
+from app.api.schemas import ListOf, Out
 from app.services import mines as zone_service
 
 router = APIRouter(prefix="/restricted-zones", tags=["restricted zones"])
 Id = Annotated[int, Path(ge=1, le=2**31 - 1)]
 
 
-class ZoneIn(In):
+class ZoneIn(DatumFields):
     """A restricted zone."""
 
     name: str = Field(min_length=1, max_length=200)
@@ -27,7 +28,7 @@ class ZoneIn(In):
     crs: str = Field(default="EPSG:4326", min_length=1, max_length=20000)
 
 
-class ZonePatch(In):
+class ZonePatch(DatumFields):
     """Changes to a restricted zone."""
 
     name: str | None = Field(default=None, min_length=1, max_length=200)
@@ -44,6 +45,9 @@ class ZoneOut(Out):
     description: str
     area: dict[str, Any]
     crs: str
+    datum_transformation: DatumTransformationOut | None = Field(
+        description="how `crs` was transformed to WGS84 and how accurately"
+    )
     area_m2: float
     created_at: datetime
     updated_at: datetime

@@ -120,6 +120,8 @@ class Dem(Base):
     height_sigma_m: Mapped[float] = mapped_column(Float, default=5.0, server_default="5.0")
     sha256: Mapped[str] = mapped_column(String(64))
     data: Mapped[bytes] = mapped_column(LargeBinary, deferred=True)
+    # the transformation between crs_wkt and WGS84 (app.geo.datums.DatumLink.record)
+    datum_transformation: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
 
 
@@ -143,6 +145,7 @@ class Mine(Base):
     valid_to: Mapped[date | None] = mapped_column(Date)
     licensed_area: Mapped[dict[str, Any]] = mapped_column(JSON)
     source_crs: Mapped[str] = mapped_column(Text)
+    datum_transformation: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     area_m2: Mapped[float] = mapped_column(Float)
     warning_band_m: Mapped[float] = mapped_column(Float, default=20.0)
     cross_border_radius_m: Mapped[float] = mapped_column(Float, default=500.0)
@@ -163,9 +166,26 @@ class RestrictedZone(Base):
     description: Mapped[str] = mapped_column(Text, default="")
     area: Mapped[dict[str, Any]] = mapped_column(JSON)
     source_crs: Mapped[str] = mapped_column(Text)
+    datum_transformation: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     area_m2: Mapped[float] = mapped_column(Float)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow, onupdate=utcnow)
+
+
+class SiteTransformation(Base):
+    """A site's own datum transformation to WGS84, registered once and referred to by name."""
+
+    __tablename__ = "site_transformations"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(100), unique=True)
+    description: Mapped[str] = mapped_column(Text, default="")
+    towgs84: Mapped[list[float] | None] = mapped_column(JSON)
+    convention: Mapped[str | None] = mapped_column(String(20))
+    pipeline: Mapped[str | None] = mapped_column(Text)
+    accuracy_m: Mapped[float | None] = mapped_column(Float)
+    created_by: Mapped[str] = mapped_column(String(160))
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
 
 
 class Camera(Base):

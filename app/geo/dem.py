@@ -3,27 +3,51 @@
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from affine import Affine
 from pyproj import CRS
+from pyproj.crs import ProjectedCRS
+from pyproj.crs.coordinate_operation import UTMConversion
 from rasterio.enums import ColorInterp, Resampling
 from rasterio.errors import RasterioIOError
 from rasterio.io import MemoryFile
-from rasterio.warp import calculate_default_transform, reproject, transform_bounds
+from rasterio.warp import calculate_default_transform, reproject
 
-from app.geo.crs import WGS84, is_metric_projected, utm_crs_for
+from app.geo.crs import is_metric_projected, utm_crs_for
+from app.geo.datums import DEFAULT_MAX_ERROR_M, DatumLink, SiteTransformation, link_for
 from app.geo.errors import GeoError
+
+
+def outline(transform: Affine, shape: tuple[int, int], n: int = 16) -> tuple[Any, Any]:
+    """CRS coordinates of a grid's edge, densified (n points a side)."""
+    rows, cols = shape
+    edge = np.linspace(0.0, 1.0, n)
+    cx = np.concatenate([edge * cols, np.full(n, cols), edge[::-1] * cols, np.zeros(n)])
+    cy = np.concatenate([np.zeros(n), edge * rows, np.full(n, rows), edge[::-1] * rows])
+    return transform.c + transform.a * cx, transform.f + transform.e * cy
 
 
 @dataclass(frozen=True)
 class DemGrid:
-    """Heights (float32, NaN = no data) on a north-up metric grid."""
+    """Heights (float32, NaN = no data) on a north-up metric grid, and its tie to WGS84.
+
+    `link` is the datum transformation between the grid's CRS and WGS84; left out, it is
+    chosen by the datum policy (`app.geo.datums.link_for`), which refuses a ballpark.
+    """
 
     heights: np.ndarray
     transform: Affine
     crs: CRS
+    link: DatumLink = field(default=None, compare=False)  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        """Choose the datum link when none was given."""
+        if self.link is None:
+            xs, ys = outline(self.transform, self.shape)
+            object.__setattr__(self, "link", link_for(self.crs, xs, ys, field="file"))
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -68,11 +92,8 @@ class DemGrid:
 
     def bounds_wgs84(self) -> list[float]:
         """[west, south, east, north] in degrees."""
-        rows, cols = self.shape
-        left, top = self.transform.c, self.transform.f
-        right = left + self.transform.a * cols
-        bottom = top + self.transform.e * rows
-        return list(transform_bounds(self.crs, WGS84, left, bottom, right, top, densify_pts=21))
+        lon, lat = self.link.to_wgs84(*outline(self.transform, self.shape, 32))
+        return [float(lon.min()), float(lat.min()), float(lon.max()), float(lat.max())]
 
 
 @dataclass(frozen=True)
@@ -120,15 +141,32 @@ def _read_single_band(data: bytes, nodata_override: float | None) -> tuple[np.nd
         raise GeoError(f"file is not a raster GDAL can read: {str(exc)[:120]}", "file") from exc
 
 
-def _to_metric(band: np.ndarray, t: Affine, crs: CRS) -> tuple[np.ndarray, Affine, CRS, bool]:
-    """Resample a grid in degrees (or non-metre units) to the UTM zone of its centre."""
+def _to_metric(
+    band: np.ndarray, t: Affine, crs: CRS, link: DatumLink
+) -> tuple[np.ndarray, Affine, CRS, bool]:
+    """Resample a grid in degrees (or non-metre units) to the UTM zone of its centre, on
+    the grid's own datum (a pure projection: no datum shift happens in the resampling)."""
     if is_metric_projected(crs):
         return band, t, crs, False
+    lon, lat = link.to_wgs84(*outline(t, band.shape))
     rows, cols = band.shape
     left, top = t.c, t.f
     right, bottom = left + t.a * cols, top + t.e * rows
-    w, s, e, n = transform_bounds(crs, WGS84, left, bottom, right, top, densify_pts=21)
-    dst_crs = utm_crs_for((w + e) / 2, (s + n) / 2)
+    utm = utm_crs_for(
+        float(np.mean([lon.min(), lon.max()])), float(np.mean([lat.min(), lat.max()]))
+    )
+    if link.method == "none":
+        dst_crs = utm
+    else:
+        base = crs.source_crs if crs.is_bound and crs.source_crs is not None else crs
+        geo = base.geodetic_crs
+        assert geo is not None
+        zone = int(str(utm.to_epsg())[-2:])
+        dst_crs = ProjectedCRS(
+            UTMConversion(zone, "N" if str(utm.to_epsg()).startswith("326") else "S"),
+            name=f"{geo.name} / UTM zone {zone}",
+            geodetic_crs=geo,
+        )
     dst_t, dw, dh = calculate_default_transform(crs, dst_crs, cols, rows, left, bottom, right, top)
     out = np.full((dh, dw), np.nan, dtype=np.float32)
     reproject(
@@ -169,24 +207,43 @@ def grid_to_geotiff(grid: DemGrid) -> bytes:
         return bytes(mem.read())
 
 
-def grid_from_geotiff(blob: bytes) -> DemGrid:
-    """Decode a stored DEM blob."""
+def grid_from_geotiff(blob: bytes, link: dict[str, Any] | None = None) -> DemGrid:
+    """Decode a stored DEM blob with its stored datum link (a record from `DatumLink`)."""
     with MemoryFile(blob) as mem, mem.open() as src:
-        return DemGrid(
-            src.read(1).astype(np.float32), src.transform, CRS.from_wkt(src.crs.to_wkt())
-        )
+        crs = CRS.from_wkt(src.crs.to_wkt())
+        heights = src.read(1).astype(np.float32)
+        stored = DatumLink.from_record(crs, link) if link else None
+        if stored is not None:
+            stored.forward()  # a record PROJ can no longer build is a GeoError here, not later
+        return DemGrid(heights, src.transform, crs, stored)  # type: ignore[arg-type]
 
 
-def prepare_dem(data: bytes, nodata_override: float | None = None) -> PreparedDem:
-    """Read an uploaded GeoTIFF, normalise no-data to NaN and make it metric."""
+def prepare_dem(
+    data: bytes,
+    nodata_override: float | None = None,
+    site: SiteTransformation | None = None,
+    max_error_m: float = DEFAULT_MAX_ERROR_M,
+) -> PreparedDem:
+    """Read an uploaded GeoTIFF, tie its datum to WGS84, normalise no-data, make it metric.
+
+    The datum link is chosen (or refused) on the source CRS and the data's extent; a
+    resampled grid keeps the same transformation, on a UTM projection of the same datum.
+    """
     if not data:
         raise GeoError("file is empty", "file")
     band, t, crs = _read_single_band(data, nodata_override)
     src_label = crs.to_wkt()
-    band, t, crs, resampled = _to_metric(band, t, crs)
+    xs, ys = outline(t, band.shape)
+    link = link_for(crs, xs, ys, site, max_error_m, field="file")
+    band, t, metric, resampled = _to_metric(band, t, crs, link)
+    if resampled and link.method != "none":
+        # the same transformation, reached through the pure UTM -> source re-projection
+        link = link.through(metric, crs.source_crs if crs.is_bound and crs.source_crs else crs)
+    elif resampled:
+        link = link_for(metric, *outline(t, band.shape), field="file")
     if not np.isfinite(band).any():
         raise GeoError("raster holds no valid heights (all no-data)", "file")
-    grid = DemGrid(band, t, crs)
+    grid = DemGrid(band, t, metric, link)
     return PreparedDem(
         grid, grid_to_geotiff(grid), hashlib.sha256(data).hexdigest(), src_label, resampled
     )

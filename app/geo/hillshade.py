@@ -4,10 +4,8 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from affine import Affine
-from pyproj import CRS
-from rasterio.enums import Resampling
-from rasterio.warp import calculate_default_transform, reproject, transform_bounds
+from pyproj import CRS, Transformer
+from scipy.ndimage import map_coordinates
 
 from app.geo.crs import WGS84
 from app.geo.dem import DemGrid
@@ -36,32 +34,30 @@ def hillshade_png(grid: DemGrid, max_px: int = 2048) -> tuple[bytes, list[float]
     The picture is warped to EPSG:3857 so that a web map's image overlay, which stretches
     linearly in Web Mercator between the WGS84 corner bounds, lines up with the terrain.
     """
-    rows, cols = grid.shape
-    t = grid.transform
-    left, top = t.c, t.f
-    right, bottom = left + t.a * cols, top + t.e * rows
-    dst_t, dw, dh = calculate_default_transform(
-        grid.crs, WEB_MERCATOR, cols, rows, left, bottom, right, top
-    )
-    assert dw is not None and dh is not None
+    w, so, e, n = grid.bounds_wgs84()
+    to_merc = Transformer.from_crs(WGS84, WEB_MERCATOR, always_xy=True)
+    (x0, x1), (y0, y1) = to_merc.transform([w, e], [so, n])
+    # about one picture pixel per DEM cell (Web Mercator metres grow as 1/cos(latitude))
+    cell = min(abs(grid.transform.a), abs(grid.transform.e)) / np.cos(np.radians((so + n) / 2))
+    dw = max(2, int(np.ceil((x1 - x0) / cell)))
+    dh = max(2, int(np.ceil((y1 - y0) / cell)))
     scale = max(1.0, max(dw, dh) / max_px)
-    if scale > 1.0:
-        dw, dh = int(dw / scale), int(dh / scale)
-        dst_t = dst_t @ Affine.scale(scale, scale)
+    dw, dh = max(2, int(dw / scale)), max(2, int(dh / scale))
+    # each picture pixel's centre, back through WGS84 and the DEM's datum link to the grid
+    mx = x0 + (x1 - x0) * (np.arange(dw) + 0.5) / dw
+    my = y1 - (y1 - y0) * (np.arange(dh) + 0.5) / dh
+    gx, gy = np.meshgrid(mx, my)
+    lon, lat = to_merc.transform(gx.ravel(), gy.ravel(), direction="INVERSE")
+    col, row = grid.to_colrow(*grid.link.from_wgs84(lon, lat))
     s = shade(grid)
     h = grid.heights.astype(np.float64)
-    bands = np.stack([s, h])
-    out = np.full((2, dh, dw), np.nan)
-    reproject(
-        bands,
-        out,
-        src_transform=t,
-        src_crs=grid.crs,
-        dst_transform=dst_t,
-        dst_crs=WEB_MERCATOR,
-        src_nodata=np.nan,
-        dst_nodata=np.nan,
-        resampling=Resampling.bilinear,
+    out = np.stack(
+        [
+            map_coordinates(band, [row, col], order=1, mode="constant", cval=np.nan).reshape(
+                dh, dw
+            )
+            for band in (s, h)
+        ]
     )
     sh, hh = out
     valid = np.isfinite(sh) & np.isfinite(hh)
@@ -74,7 +70,4 @@ def hillshade_png(grid: DemGrid, max_px: int = 2048) -> tuple[bytes, list[float]
     ok, png = cv2.imencode(".png", np.concatenate([bgr, alpha], axis=-1))
     if not ok:
         raise RuntimeError("PNG encoding failed")
-    b = transform_bounds(
-        WEB_MERCATOR, WGS84, dst_t.c, dst_t.f + dst_t.e * dh, dst_t.c + dst_t.a * dw, dst_t.f
-    )
-    return png.tobytes(), [float(v) for v in b]
+    return png.tobytes(), [float(w), float(so), float(e), float(n)]

@@ -13,6 +13,25 @@ The fit minimises pixel residuals (model − observed) with robust least squares
 - focal_scale: ln of a factor applied to every focal length of the intrinsics.
 
 pan_sign and tilt_sign are not fitted: they come from the starting mount.
+
+When the camera's position or height is free, the pixels alone may put the camera under
+the terrain (few points, DEM errors of metres, height and tilt trading off), and every ray
+of such a camera starts inside the DEM (raycast: `below_terrain`). A soft one-sided
+penalty keeps it out: one extra residual w·ε·softplus(x/ε) with x = ground +
+GROUND_CLEARANCE_M − camera height, ground the DEM under the fitted position, w =
+GROUND_PENALTY_PX_PER_M and ε = GROUND_SMOOTHING_M: w·x below the floor, vanishing above
+it (under 1e-3 px a metre above, e^-650 for a camera 65 m up), so a fit that is already
+above the DEM is unchanged. The smoothing matters: with a sharp max(0, x) the optimum sits
+on the kink and trf crawls (1600 evaluations instead of 60 on the Aletsch folds).
+It is soft, a plain squared residual rather than a bound, so that a wrong DEM is not turned
+into a hard failure and a camera that the pixels really want deep underground shows as a
+poor fit (a large RMS) rather than a silent clamp. It is kept out of the robust loss (which
+only the pixel residuals go through): under soft_l1 a single penalty residual would count
+as one outlying observation and be overruled by the pixels. 100 px per metre makes a
+decimetre under the floor cost as much as a 10 px miss on one point, well above the pixel
+noise of a reference-point fit (a few px): points that pull the camera tens of metres
+underground leave it within half a metre of the floor (at 10 px/m they left it metres
+under, still below the DEM), while a fit above the floor never feels it.
 """
 
 from __future__ import annotations
@@ -27,8 +46,8 @@ from scipy.optimize import least_squares
 
 from app.geo.camera import CameraModel, Intrinsics, Mount, rotation
 from app.geo.errors import GeoError
-from app.geo.local import LocalFrame, curvature_coefficient
-from app.geo.raycast import LOCATED, STATUS_NAMES
+from app.geo.local import LocalFrame, curvature_coefficient, ground_scale
+from app.geo.raycast import LOCATED, STATUS_NAMES, surface_height
 from app.geo.spatial import Site
 
 FREE_CHOICES = (
@@ -52,6 +71,9 @@ _SLOTS = {
 NAMES = tuple(n for c in FREE_CHOICES for n in _SLOTS[c])
 _STEP = np.array([1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3, 1e-6])
 _ROTATION_ONLY = {"azimuth_offset", "tilt_offset"}
+GROUND_PENALTY_PX_PER_M = 100.0  # the soft floor's weight (see the module docstring)
+GROUND_CLEARANCE_M = 1.0  # the floor: this far above the DEM under the fitted position
+GROUND_SMOOTHING_M = 0.1  # the floor's softplus width
 
 
 @dataclass(frozen=True)
@@ -118,6 +140,7 @@ class MountFit:
     f_scale_px: float
     converged: bool
     message: str
+    camera_above_ground_m: float | None = None  # fitted height − DEM under it (pos./height free)
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready quality figures."""
@@ -135,6 +158,7 @@ class MountFit:
             "parameters": self.parameters,
             "points": self.points,
             "position": self.position,
+            "camera_above_ground_m": self.camera_above_ground_m,
         }
 
 
@@ -173,9 +197,10 @@ def _state(p: Problem, th: np.ndarray) -> tuple[Intrinsics, Mount, float, float,
 
 
 def _ground_enu(p: Problem, pts: RefPoints) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Ground points in the starting camera's local frame (e, n) and their heights."""
+    """Ground points in the starting camera's tangent plane (e, n) and their heights."""
     e, n = p.site.frame.lonlat_to_enu(pts.lon, pts.lat)
-    return e, n, pts.height
+    f = ground_scale(pts.height)
+    return e / f, n / f, pts.height
 
 
 def _groups(pts: RefPoints) -> list[tuple[float, float, float, np.ndarray]]:
@@ -231,6 +256,21 @@ def _residuals(p: Problem, th: np.ndarray, pts: RefPoints, gnd: tuple) -> np.nda
     """Flattened pixel residuals (model − observed)."""
     uv, _ = _project(p, th, pts, gnd)
     return (uv - np.column_stack([pts.u, pts.v])).ravel()
+
+
+def _ground_under(p: Problem, th: np.ndarray) -> float:
+    """DEM height under the camera's fitted position (NaN off the DEM or on no-data)."""
+    _, _, de, dn, _ = _state(p, th)
+    return surface_height(p.site.terrain, p.site.frame, de, dn)
+
+
+def _ground_penalty(p: Problem, th: np.ndarray) -> float:
+    """The soft floor's residual (px): ~0 above GROUND_CLEARANCE_M over the DEM, w·depth below."""
+    g = _ground_under(p, th)
+    if not math.isfinite(g):
+        return 0.0
+    x = (g + GROUND_CLEARANCE_M - _state(p, th)[4]) / GROUND_SMOOTHING_M
+    return GROUND_PENALTY_PX_PER_M * GROUND_SMOOTHING_M * float(np.logaddexp(0.0, x))
 
 
 def _jacobian(
@@ -299,22 +339,58 @@ def _validate(p: Problem, pts: RefPoints, gnd: tuple) -> None:  # type: ignore[t
             )
 
 
+def _rho(loss: str, z: np.ndarray) -> np.ndarray:
+    """(rho, rho', rho'') of scipy's robust losses at z = (r / f_scale)²."""
+    if loss == "soft_l1":
+        t = 1.0 + z
+        return np.array([2.0 * (np.sqrt(t) - 1.0), t**-0.5, -0.5 * t**-1.5])
+    if loss == "huber":
+        big = z > 1.0
+        zs = np.where(big, z, 1.0)
+        return np.array(
+            [
+                np.where(big, 2.0 * np.sqrt(zs) - 1.0, z),
+                np.where(big, zs**-0.5, 1.0),
+                np.where(big, -0.5 * zs**-1.5, 0.0),
+            ]
+        )
+    if loss == "cauchy":
+        return np.array([np.log1p(z), 1.0 / (1.0 + z), -1.0 / (1.0 + z) ** 2])
+    if loss == "arctan":
+        return np.array([np.arctan(z), 1.0 / (1.0 + z**2), -2.0 * z / (1.0 + z**2) ** 2])
+    raise ValueError(f"unknown loss {loss!r}")
+
+
+def _robust_but_last(loss: str):  # type: ignore[no-untyped-def]
+    """A least_squares loss: `loss` on every residual but the last, which stays squared."""
+
+    def rho(z: np.ndarray) -> np.ndarray:
+        out = np.empty((3, len(z)))
+        out[:, :-1] = _rho(loss, z[:-1])
+        out[:, -1] = (z[-1], 1.0, 0.0)
+        return out
+
+    return rho
+
+
 def _solve(
     p: Problem, pts: RefPoints, th0: np.ndarray, loss: str, f_scale: float
 ) -> tuple[np.ndarray, Any]:
     """Robust least squares from th0 over the free parameters."""
     mask = p.mask()
     gnd = _ground_enu(p, pts)
+    floor = bool(mask[5] or mask[6] or mask[7])  # height or position free
 
     def fun(x: np.ndarray) -> np.ndarray:
         th = th0.copy()
         th[mask] = x
-        return _residuals(p, th, pts, gnd)
+        r = _residuals(p, th, pts, gnd)
+        return np.append(r, _ground_penalty(p, th)) if floor else r
 
     res = least_squares(
         fun,
         th0[mask],
-        loss=loss,
+        loss=_robust_but_last(loss) if floor and loss != "linear" else loss,
         f_scale=f_scale,
         x_scale=_STEP[mask] * 1e3,
         method="trf",
@@ -349,7 +425,7 @@ def ground_errors(p: Problem, th: np.ndarray, pts: RefPoints) -> tuple[np.ndarra
         cam = CameraModel.at_ptz(intr, mount, pan, tilt, zoom, p.width, p.height)
         res = site.cast(cam.pixels_to_rays(np.column_stack([pts.u[idx], pts.v[idx]])))
         ge, gn = site.frame.lonlat_to_enu(pts.lon[idx], pts.lat[idx])
-        he, hn = res.distance * res.horiz[:, 0], res.distance * res.horiz[:, 1]
+        he, hn = res.ground_offsets()
         ok = res.status == LOCATED
         dist[idx] = np.where(ok, np.hypot(he - ge, hn - gn), np.nan)
         for j, s in zip(idx, res.status, strict=True):
@@ -544,9 +620,11 @@ def fit(
         )
     intr, mount, de, dn, hc = _state(p, th)
     position = None
+    above = None
     if mask[5] or mask[6]:
         lon, lat = p.site.frame.enu_to_lonlat(np.array([de]), np.array([dn]))
         position = {"latitude": float(lat[0]), "longitude": float(lon[0]), "height_m": hc}
+        above = _num(hc - _ground_under(p, th))
     return MountFit(
         mount=mount,
         intr=intr,
@@ -563,6 +641,7 @@ def fit(
         f_scale_px=f_scale_px,
         converged=bool(res.success),
         message=str(res.message),
+        camera_above_ground_m=above,
     )
 
 

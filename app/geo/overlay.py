@@ -32,7 +32,7 @@ def footprint(site: Site, cam: CameraModel, per_edge: int = 24) -> dict[str, Any
     dirs = cam.pixels_to_rays(border)
     res = site.cast(dirs)
     ok = res.status == LOCATED
-    dist = np.where(ok, res.distance, site.max_range_m)
+    dist = np.where(ok, res.ground, site.max_range_m)
     if not ok.any() and (res.rise > 0).all():
         return {"type": "Polygon", "coordinates": [], "properties": {"sky_only": True}}
     e, n = dist * res.horiz[:, 0], dist * res.horiz[:, 1]

@@ -10,7 +10,14 @@ import shapely
 from pyproj import CRS, Geod
 from shapely.geometry import MultiPolygon, Polygon, mapping
 
-from app.geo.crs import WGS84, crs_label, normalize_gk_eastings, transformer
+from app.geo.crs import crs_label, normalize_gk_eastings
+from app.geo.datums import (
+    DEFAULT_MAX_ERROR_M,
+    DatumLink,
+    SiteTransformation,
+    approx_lonlat,
+    link_for,
+)
 from app.geo.errors import GeoError
 
 _GEOD = Geod(ellps="WGS84")
@@ -58,11 +65,26 @@ def _polygon_rings(raw: Any, where: str, close: bool) -> list[np.ndarray]:
 def parse_area(
     geojson: Any, crs: CRS, field: str = "licensed_area", close_rings: bool = False
 ) -> Polygon | MultiPolygon:
-    """Validate a GeoJSON Polygon/MultiPolygon in `crs` and return it in WGS84 lon/lat.
+    """Validate a GeoJSON Polygon/MultiPolygon in `crs` and return it in WGS84 lon/lat."""
+    return area_to_wgs84(geojson, crs, field, close_rings)[0]
+
+
+def area_to_wgs84(
+    geojson: Any,
+    crs: CRS,
+    field: str = "licensed_area",
+    close_rings: bool = False,
+    site: SiteTransformation | None = None,
+    max_error_m: float = DEFAULT_MAX_ERROR_M,
+) -> tuple[Polygon | MultiPolygon, DatumLink]:
+    """Validate a GeoJSON Polygon/MultiPolygon in `crs`; return it in WGS84 lon/lat and the
+    datum transformation used (chosen for the polygon's extent, see `app.geo.datums`).
 
     Nothing is repaired: an unclosed ring, too few corners, a self-intersection or a hole
     outside its shell is a GeoError naming the place. `close_rings` closes rings given as
-    corner lists (CSV import), which is the format, not a repair.
+    corner lists (CSV import), which is the format, not a repair. Positions outside the
+    CRS's area of use are refused, and when swapping x and y would put them inside, the
+    message says the axes look swapped.
     """
     if not isinstance(geojson, dict):
         raise GeoError("must be a GeoJSON object", field)
@@ -85,35 +107,109 @@ def parse_area(
     if reason != "Valid Geometry":
         raise GeoError(f"invalid polygon: {_describe(reason)} (in {crs_label(crs)})", field)
 
-    out = []
-    tr = transformer(crs, WGS84) if not crs.equals(WGS84) else None
+    if crs.is_projected:
+        try:
+            polys = [
+                [
+                    np.column_stack(
+                        [normalize_gk_eastings(crs, r[:, 0], f"{field}.coordinates"), r[:, 1]]
+                    )
+                    for r in rings
+                ]
+                for rings in polys
+            ]
+        except GeoError:
+            allx = np.concatenate([r[:, 0] for rings in polys for r in rings])
+            ally = np.concatenate([r[:, 1] for rings in polys for r in rings])
+            _check_area_of_use(crs, allx, ally, field, only_swapped=True)
+            raise
     for pi, rings in enumerate(polys):
-        moved = []
         for ri, ring in enumerate(rings):
-            xs, ys = ring[:, 0], ring[:, 1]
-            if crs.is_projected:
-                xs = normalize_gk_eastings(crs, xs, f"{field}.coordinates")
-            if tr is not None:
-                xs, ys = tr.transform(xs, ys)
-            xs, ys = np.asarray(xs), np.asarray(ys)
-            bad = ~(np.isfinite(xs) & np.isfinite(ys) & (np.abs(xs) <= 180) & (np.abs(ys) <= 90))
+            xs, ys = approx_lonlat(crs, ring[:, 0], ring[:, 1])
+            bad = ~(np.isfinite(xs) & np.isfinite(ys) & (np.abs(ys) <= 90))
             if bad.any():
                 i = int(np.argmax(bad))
                 raise GeoError(
                     f"position {ring[i].tolist()} is not a place on Earth in {crs_label(crs)}"
-                    " (wrong crs?)",
+                    " (wrong crs, or latitude and longitude swapped?)",
                     f"{field}.coordinates[{pi}][{ri}][{i}]"
                     if kind == "MultiPolygon"
                     else f"{field}.coordinates[{ri}][{i}]",
                 )
-            moved.append(np.column_stack([xs, ys]))
-        out.append(moved)
+    allx = np.concatenate([r[:, 0] for rings in polys for r in rings])
+    ally = np.concatenate([r[:, 1] for rings in polys for r in rings])
+    _check_area_of_use(crs, allx, ally, field)
+    link = link_for(crs, allx, ally, site, max_error_m, field="crs")
+    out = [[np.column_stack(link.to_wgs84(r[:, 0], r[:, 1])) for r in rings] for rings in polys]
     geom = _build(out)
     if not geom.is_valid:
         raise GeoError(
             f"polygon becomes invalid in WGS84: {_describe(shapely.is_valid_reason(geom))}", field
         )
-    return geom
+    return geom, link
+
+
+AREA_OF_USE_MARGIN_DEG = 1.0
+
+
+def _inside_area_of_use(crs: CRS, xs: np.ndarray, ys: np.ndarray) -> bool | None:
+    """Whether every point lies in the CRS's area of use (with a margin); None if unknown."""
+    aou = crs.area_of_use
+    if aou is None:
+        return None
+    lon, lat = approx_lonlat(crs, xs, ys)
+    if not np.all(np.isfinite(lon) & np.isfinite(lat)):
+        return False
+    m = AREA_OF_USE_MARGIN_DEG
+    # longitude east of the area's west edge, in [0, 360): inside when within its width
+    width = (aou.east - aou.west) % 360.0 or 360.0
+    off = (lon - (aou.west - m)) % 360.0
+    return bool(
+        np.all(off <= width + 2 * m) and np.all((lat >= aou.south - m) & (lat <= aou.north + m))
+    )
+
+
+def _check_area_of_use(
+    crs: CRS, xs: np.ndarray, ys: np.ndarray, field: str, only_swapped: bool = False
+) -> None:
+    """Refuse positions far outside the CRS's area of use; say so when x and y look swapped
+    (with `only_swapped`, refuse only then)."""
+    try:
+        inside = _inside_area_of_use(crs, normalize_gk_eastings(crs, xs), ys)
+    except GeoError:
+        inside = False
+    if inside is not False:
+        return
+    aou = crs.area_of_use
+    assert aou is not None
+    where = (
+        f"the area of use of {crs_label(crs)} ({aou.name}: lon {aou.west:g}..{aou.east:g}, "
+        f"lat {aou.south:g}..{aou.north:g})"
+    )
+    sx, sy = ys, xs
+    if crs.is_projected:
+        try:
+            sx = normalize_gk_eastings(crs, sx)
+        except GeoError:
+            sx = ys
+    if _inside_area_of_use(crs, sx, sy):
+        order = (
+            "send xy_order=northing_easting for a corner list whose X is the northing (as "
+            "Chinese licences print it), or give GeoJSON positions as [easting, northing]"
+            if crs.is_projected
+            else "GeoJSON positions are [longitude, latitude]"
+        )
+        raise GeoError(
+            f"the coordinates lie outside {where}, but inside it with x and y swapped: the "
+            f"axes look swapped; {order}",
+            f"{field}.coordinates",
+        )
+    if only_swapped:
+        return
+    raise GeoError(
+        f"the coordinates lie outside {where}: wrong crs, or a zone prefix missing?",
+        f"{field}.coordinates",
+    )
 
 
 def _build(polys: list[list[np.ndarray]]) -> Polygon | MultiPolygon:

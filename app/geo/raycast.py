@@ -8,6 +8,12 @@ f(D) = T(D) − H(D): the first hit is the smallest root of f in the cell, solve
 form. Cells are visited in order with a 2-D DDA (Amanatides & Woo). A maximum-height
 pyramid skips every segment whose lowest ray height clears the highest terrain under it.
 The kernel is compiled with numba and runs rays in parallel.
+
+A ray already at or under the terrain where it starts (at the minimum range) from a camera
+that is itself under the DEM surface (a wrong height or position, or a coarse DEM on a
+ridge) has no first hit: it gets its own status, `below_terrain`, a not-located reason like
+`sky`. From a camera above the DEM such a ray hits at the minimum range, as before (terrain
+within the minimum range, e.g. a ridge in front of a long minimum range).
 """
 
 from __future__ import annotations
@@ -19,10 +25,10 @@ import numba
 import numpy as np
 
 from app.geo.dem import DemGrid
-from app.geo.local import LocalFrame, curvature_coefficient
+from app.geo.local import EARTH_RADIUS_M, LocalFrame, curvature_coefficient, ground_scale
 
-LOCATED, SKY, OUT_OF_DEM, NO_DATA = 0, 1, 2, 3
-STATUS_NAMES = ("located", "sky", "out_of_dem", "no_data")
+LOCATED, SKY, OUT_OF_DEM, NO_DATA, BELOW_TERRAIN = 0, 1, 2, 3, 4
+STATUS_NAMES = ("located", "sky", "out_of_dem", "no_data", "below_terrain")
 
 
 @dataclass(frozen=True)
@@ -92,6 +98,79 @@ def _lookup(
     return True, c, r
 
 
+INV_R = 1.0 / EARTH_RADIUS_M
+
+
+@numba.njit(cache=True, inline="always")
+def _ray_lookup(
+    tc: np.ndarray,
+    tr: np.ndarray,
+    e0: float,
+    n0: float,
+    sp: float,
+    ue: float,
+    un: float,
+    d: float,
+    hc: float,
+    s: float,
+    c: float,
+) -> tuple[bool, float, float]:
+    """(col, row) under the ray at tangent distance d: the ground point D·(1 − H/R) away."""
+    g = d * (1.0 - (hc + s * d + c * d * d) * INV_R)
+    return _lookup(tc, tr, e0, n0, sp, g * ue, g * un)
+
+
+@numba.njit(cache=True, inline="always")
+def _surface(h: np.ndarray, c: float, r: float) -> float:
+    """Bilinear height at (col, row); NaN outside or next to no-data; inf marks outside."""
+    rows, cols = h.shape
+    if c < 0 or r < 0 or c > cols - 1 or r > rows - 1:
+        return np.inf
+    i = min(int(math.floor(c)), cols - 2)
+    j = min(int(math.floor(r)), rows - 2)
+    p, q = c - i, r - j
+    return (
+        h[j, i] * (1 - p) * (1 - q)
+        + h[j, i + 1] * p * (1 - q)
+        + h[j + 1, i] * (1 - p) * q
+        + h[j + 1, i + 1] * p * q
+    )
+
+
+@numba.njit(cache=True)
+def _height_at(
+    h: np.ndarray,
+    tc: np.ndarray,
+    tr: np.ndarray,
+    e0: float,
+    n0: float,
+    sp: float,
+    e: float,
+    n: float,
+) -> float:
+    """Bilinear terrain under the ground offset (e, n), as the caster sees it (NaN outside)."""
+    ok, c, r = _lookup(tc, tr, e0, n0, sp, e, n)
+    t = _surface(h, c, r) if ok else np.nan
+    return t if np.isfinite(t) else np.nan
+
+
+def surface_height(terrain: Terrain, frame: LocalFrame, e: float, n: float) -> float:
+    """The casting surface's height under the local ground offset (e, n), NaN off the DEM
+    or next to no-data: what a ray from a camera there meets first (fast, one point)."""
+    return float(
+        _height_at(
+            terrain.heights,
+            frame.tab_col,
+            frame.tab_row,
+            frame.e0,
+            frame.n0,
+            frame.spacing,
+            float(e),
+            float(n),
+        )
+    )
+
+
 @numba.njit(cache=True, inline="always")
 def _box_max(
     pyr: np.ndarray, off: np.ndarray, shp: np.ndarray, i0: int, i1: int, j0: int, j1: int
@@ -157,7 +236,9 @@ def _cast_one(
     seg: float,
     out: np.ndarray,
 ) -> None:
-    """Cast one ray; writes (status, D, height, col, row, f'(D)) into `out`."""
+    """Cast one ray; writes (status, D, height, col, row, f'(D)) into `out`; a ray at or
+    under the terrain at its start (D = dmin) from a camera under the terrain at D = 0 is
+    BELOW_TERRAIN, not a hit at dmin."""
     rows, cols = h.shape
     d = dmin
     out[0] = SKY
@@ -167,14 +248,14 @@ def _cast_one(
         if hc + s * d + c * d * d > hmax and s + 2.0 * c * d >= 0.0:
             return
         d1 = min(d + seg, dmax)
-        ok0, c0, r0 = _lookup(tc, tr, e0, n0, sp, d * ue, d * un)
+        ok0, c0, r0 = _ray_lookup(tc, tr, e0, n0, sp, ue, un, d, hc, s, c)
         if not ok0:
             out[0] = OUT_OF_DEM
             return
-        ok1, c1, r1 = _lookup(tc, tr, e0, n0, sp, d1 * ue, d1 * un)
+        ok1, c1, r1 = _ray_lookup(tc, tr, e0, n0, sp, ue, un, d1, hc, s, c)
         while not ok1 and d1 - d > 1.0:
             d1 = 0.5 * (d + d1)
-            ok1, c1, r1 = _lookup(tc, tr, e0, n0, sp, d1 * ue, d1 * un)
+            ok1, c1, r1 = _ray_lookup(tc, tr, e0, n0, sp, ue, un, d1, hc, s, c)
         if not ok1:
             out[0] = OUT_OF_DEM
             return
@@ -231,6 +312,11 @@ def _cast_one(
             f0 = t0 - (hc + s * dc + c * dc * dc)
             f1 = t1 - (s + 2.0 * c * dc)
             f2 = t2 - c
+            if f0 >= 0.0 and dc == dmin and hc < _height_at(h, tc, tr, e0, n0, sp, 0.0, 0.0):
+                # under the terrain where the ray starts, and so is the camera: inside the DEM
+                out[0] = BELOW_TERRAIN
+                out[1] = dc
+                return
             t = 0.0 if f0 >= 0.0 else _first_root(f0, f1, f2, dn - dc)
             if t >= 0.0:
                 dh = dc + t
@@ -302,7 +388,8 @@ def _cast_many(
 
 @dataclass(frozen=True)
 class CastResult:
-    """Per ray: status code, horizontal distance D, ground height, DEM col/row, f'(D)."""
+    """Per ray: status code, tangent-plane distance D, ground height, DEM col/row, f'(D);
+    `ground` is the hit's ground (geodesic) distance D·(1 − H/R)."""
 
     status: np.ndarray
     distance: np.ndarray
@@ -312,6 +399,11 @@ class CastResult:
     slope_rel: np.ndarray
     horiz: np.ndarray  # (n, 2) horizontal unit direction (e, n)
     rise: np.ndarray  # s: metres up per horizontal metre
+    ground: np.ndarray
+
+    def ground_offsets(self) -> tuple[np.ndarray, np.ndarray]:
+        """The hits' (e, n) ground offsets in the local frame (NaN where not located)."""
+        return self.ground * self.horiz[:, 0], self.ground * self.horiz[:, 1]
 
 
 # small batches (a detection batch, an overlay) run faster without the thread pool's start-up
@@ -370,4 +462,5 @@ def cast_rays(
         out[:, 5],
         np.column_stack([ue, un]),
         s,
+        np.where(out[:, 0] == LOCATED, out[:, 1] * ground_scale(out[:, 2]), np.nan),
     )

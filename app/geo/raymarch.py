@@ -2,35 +2,38 @@
 
 `march_numpy` is the plain baseline: fixed steps of half a cell with bisection, vectorised
 over rays with numpy. `march_reference` takes very fine steps (compiled) and bisects; it is
-slow but independent of the DDA/quadratic logic of `raycast`.
+slow but independent of the DDA/quadratic logic of `raycast`. Both give BELOW_TERRAIN to
+a ray at or under the terrain at the minimum range from a camera under the terrain, as
+`raycast` does.
 """
 
 from __future__ import annotations
 
-import math
-
 import numba
 import numpy as np
 
-from app.geo.local import LocalFrame, curvature_coefficient
-from app.geo.raycast import LOCATED, NO_DATA, OUT_OF_DEM, SKY, Terrain, _lookup
+from app.geo.local import EARTH_RADIUS_M, LocalFrame, curvature_coefficient
+from app.geo.raycast import (
+    BELOW_TERRAIN,
+    LOCATED,
+    NO_DATA,
+    OUT_OF_DEM,
+    SKY,
+    Terrain,
+    _lookup,
+    _ray_lookup,
+    _surface,
+)
 
 
-@numba.njit(cache=True, inline="always")
-def _surface(h: np.ndarray, c: float, r: float) -> float:
-    """Bilinear height at (col, row); NaN outside or next to no-data; inf marks outside."""
-    rows, cols = h.shape
-    if c < 0 or r < 0 or c > cols - 1 or r > rows - 1:
-        return np.inf
-    i = min(int(math.floor(c)), cols - 2)
-    j = min(int(math.floor(r)), rows - 2)
-    p, q = c - i, r - j
-    return (
-        h[j, i] * (1 - p) * (1 - q)
-        + h[j, i + 1] * p * (1 - q)
-        + h[j + 1, i] * (1 - p) * q
-        + h[j + 1, i + 1] * p * q
-    )
+@numba.njit(cache=True)
+def _under_camera(
+    h: np.ndarray, tc: np.ndarray, tr: np.ndarray, e0: float, n0: float, sp: float
+) -> float:
+    """The surface height under the camera itself (NaN off the DEM or on no-data)."""
+    ok, c, r = _lookup(tc, tr, e0, n0, sp, 0.0, 0.0)
+    t = _surface(h, c, r) if ok else np.nan
+    return t if np.isfinite(t) else np.nan
 
 
 @numba.njit(parallel=True, cache=True)
@@ -57,7 +60,7 @@ def _reference(
         dprev = dmin
         d = dmin
         while d <= dmax:
-            ok, c, r = _lookup(tc, tr, e0, n0, sp, d * ue[k], d * un[k])
+            ok, c, r = _ray_lookup(tc, tr, e0, n0, sp, ue[k], un[k], d, hc, s[k], cc)
             t = _surface(h, c, r) if ok else np.inf
             if t == np.inf:
                 out[k, 0] = OUT_OF_DEM
@@ -66,12 +69,16 @@ def _reference(
                 out[k, 0] = NO_DATA
                 break
             f = t - (hc + s[k] * d + cc * d * d)
+            if f >= 0 and d == dmin and hc < _under_camera(h, tc, tr, e0, n0, sp):
+                out[k, 0] = BELOW_TERRAIN  # starts inside the terrain, as the camera: no hit
+                out[k, 1] = d
+                break
             if f >= 0:
                 lo, hi = dprev, d
                 if d > dmin:
                     for _ in range(60):
                         mid = 0.5 * (lo + hi)
-                        ok, c, r = _lookup(tc, tr, e0, n0, sp, mid * ue[k], mid * un[k])
+                        ok, c, r = _ray_lookup(tc, tr, e0, n0, sp, ue[k], un[k], mid, hc, s[k], cc)
                         fm = _surface(h, c, r) - (hc + s[k] * mid + cc * mid * mid)
                         if fm >= 0:
                             hi = mid
@@ -146,7 +153,8 @@ def march_numpy(
     h = terrain.heights
 
     def surface(idx: np.ndarray, dd: np.ndarray) -> np.ndarray:
-        e, nn = dd * ue[idx], dd * un[idx]
+        g = dd * (1.0 - (camera_h + s[idx] * dd + cc * dd * dd) / EARTH_RADIUS_M)
+        e, nn = g * ue[idx], g * un[idx]
         x, y = (e - frame.e0) / frame.spacing, (nn - frame.n0) / frame.spacing
         i, j = np.floor(x).astype(int), np.floor(y).astype(int)
         inside = (
@@ -183,6 +191,7 @@ def march_numpy(
         )
         return np.where(inside, t, np.inf)
 
+    under = float(_under_camera(h, frame.tab_col, frame.tab_row, frame.e0, frame.n0, frame.spacing))
     while active.size and d <= max_range:
         dd = np.full(active.size, d)
         t = surface(active, dd)
@@ -192,6 +201,10 @@ def march_numpy(
         hit = ~out & ~nod & (f >= 0)
         status[active[out]] = OUT_OF_DEM
         status[active[nod]] = NO_DATA
+        # starts inside the terrain, as the camera does: no first hit
+        below = hit & (d == min_range) & (camera_h < under)
+        status[active[below]], dist[active[below]] = BELOW_TERRAIN, d
+        hit &= ~below
         if hit.any():
             idx = active[hit]
             lo, hi = d_prev[idx].copy(), dd[hit].copy()
@@ -202,7 +215,7 @@ def march_numpy(
                 hi = np.where(above, mid, hi)
                 lo = np.where(above, lo, mid)
             status[idx], dist[idx] = LOCATED, hi
-        keep = ~(out | nod | hit)
+        keep = ~(out | nod | hit | below)
         active = active[keep]
         d_prev[active] = d
         d += step
@@ -227,7 +240,7 @@ def _gap(
 ) -> None:
     """Terrain minus ray height at distance d of each ray."""
     for k in range(ue.shape[0]):
-        ok, c, r = _lookup(tc, tr, e0, n0, sp, d[k] * ue[k], d[k] * un[k])
+        ok, c, r = _ray_lookup(tc, tr, e0, n0, sp, ue[k], un[k], d[k], hc, s[k], cc)
         out[k] = (_surface(h, c, r) if ok else np.nan) - (hc + s[k] * d[k] + cc * d[k] * d[k])
 
 

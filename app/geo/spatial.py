@@ -9,8 +9,8 @@ import numpy as np
 
 from app.geo.camera import CameraModel
 from app.geo.errors import GeoError
-from app.geo.local import LocalFrame, curvature_coefficient
-from app.geo.raycast import LOCATED, STATUS_NAMES, CastResult, Terrain, cast_rays
+from app.geo.local import LocalFrame, curvature_coefficient, ground_scale
+from app.geo.raycast import BELOW_TERRAIN, LOCATED, STATUS_NAMES, CastResult, Terrain, cast_rays
 
 
 @dataclass(frozen=True)
@@ -90,8 +90,7 @@ def _terrain_gradient(site: Site, res, ok: np.ndarray) -> np.ndarray:  # type: i
     h00, h10, h01, h11 = h[j, i], h[j, i + 1], h[j + 1, i], h[j + 1, i + 1]
     e3 = h00 - h10 - h01 + h11
     dcol, drow = (h10 - h00) + e3 * q, (h01 - h00) + e3 * p
-    e = res.distance[ok] * res.horiz[ok, 0]
-    n = res.distance[ok] * res.horiz[ok, 1]
+    e, n = (v[ok] for v in res.ground_offsets())
     step = 1.0
     ce, re_ = site.frame.enu_to_colrow(e + step, n)
     cw, rw = site.frame.enu_to_colrow(e - step, n)
@@ -114,8 +113,7 @@ def locate(
     n = len(uv)
     res = _cast(site, cam, uv)
     ok = res.status == LOCATED
-    e = np.where(ok, res.distance * res.horiz[:, 0], np.nan)
-    no = np.where(ok, res.distance * res.horiz[:, 1], np.nan)
+    e, no = res.ground_offsets()
     lon, lat = np.full(n, np.nan), np.full(n, np.nan)
     if ok.any():
         lon[ok], lat[ok] = site.frame.enu_to_lonlat(e[ok], no[ok])
@@ -141,7 +139,7 @@ def locate(
         lat,
         height,
         range_m,
-        np.where(ok, res.distance, np.nan),
+        res.ground,
         inc,
         grazing,
         e,
@@ -169,7 +167,7 @@ def _covariance(
     probe[:, 0] = np.clip(probe[:, 0], -0.5, cam.width - 0.5)
     probe[:, 1] = np.clip(probe[:, 1], -0.5, cam.height - 0.5)
     pr = _cast(site, cam, probe)
-    pts = np.column_stack([pr.distance * pr.horiz[:, 0], pr.distance * pr.horiz[:, 1]])
+    pts = np.column_stack(pr.ground_offsets())
     pts[pr.status != LOCATED] = np.nan
     pts = pts.reshape(-1, 4, 2)
     du = probe.reshape(-1, 4, 2)[:, 0, 0] - probe.reshape(-1, 4, 2)[:, 1, 0]
@@ -223,6 +221,8 @@ def project(
         if missing.any():
             h = h.copy()
             h[missing] = site.frame.ground_height(e[missing], n[missing])
+    f = ground_scale(np.where(np.isfinite(h), h, site.camera_h))
+    e, n = e / f, n / f  # ground offsets -> the tangent plane the ray lives in
     dist = np.hypot(e, n)
     c = curvature_coefficient(site.refraction_k)
     z = h - site.camera_h - c * dist**2
@@ -236,5 +236,6 @@ def project(
         dirs = enu[test] / np.linalg.norm(enu[test], axis=1, keepdims=True)
         tol = np.maximum(0.75 * site.terrain.cell_m, 0.002 * dist[test])
         res = site.cast(dirs, dist[test] - tol)
-        visible[test] = res.status != LOCATED
+        # blocked by terrain, or the camera is inside it
+        visible[test] = ~np.isin(res.status, (LOCATED, BELOW_TERRAIN))
     return Projected(uv, depth, inside, visible, h)

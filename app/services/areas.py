@@ -5,32 +5,40 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from sqlalchemy.orm import Session
+
 from app.errors import InvalidError, loc_of
 from app.geo.crs import crs_label, parse_crs
 from app.geo.errors import GeoError
-from app.geo.polygons import geodesic_area_m2, parse_area, to_geojson
+from app.geo.polygons import area_to_wgs84, geodesic_area_m2, to_geojson
+from app.services.datums import max_error_m, site_from_request
 
 
 @dataclass(frozen=True)
 class AreaInput:
-    """A validated area: WGS84 GeoJSON, the CRS it came in, and its area."""
+    """A validated area: WGS84 GeoJSON, the CRS it came in, its transformation and area."""
 
     geojson: dict[str, Any]
     source_crs: str
+    datum_transformation: dict[str, Any]
     area_m2: float
 
 
 def read_area(
-    geojson: Any,
-    crs_text: str,
+    session: Session,
+    data: dict[str, Any],
     field: str,
     loc_prefix: tuple[str | int, ...] = ("body",),
     close_rings: bool = False,
 ) -> AreaInput:
-    """Validate and transform an input polygon; InvalidError names the place."""
+    """Validate and transform `data[field]` (in `data["crs"]`, with the request's site
+    transformation if any); InvalidError names the place."""
+    site = site_from_request(session, data, loc_prefix)
     try:
-        crs = parse_crs(crs_text, "crs")
-        geom = parse_area(geojson, crs, field, close_rings=close_rings)
+        crs = parse_crs(data.get("crs") or "EPSG:4326", "crs")
+        geom, link = area_to_wgs84(
+            data[field], crs, field, close_rings=close_rings, site=site, max_error_m=max_error_m()
+        )
     except GeoError as exc:
         raise InvalidError(exc.message, [*loc_prefix, *loc_of(exc.field)]) from exc
-    return AreaInput(to_geojson(geom), crs_label(crs), geodesic_area_m2(geom))
+    return AreaInput(to_geojson(geom), crs_label(crs), link.record(), geodesic_area_m2(geom))

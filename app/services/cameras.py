@@ -13,7 +13,6 @@ from app.db import audit
 from app.db.models import Camera, Dem, Mine
 from app.db.pagination import paginate
 from app.errors import InvalidError, NotFoundError
-from app.geo.crs import WGS84, transformer
 from app.services import dem_cache
 
 CAMERA_FIELDS = (
@@ -44,7 +43,7 @@ def ground_height(session: Session, dem_id: int, lat: float, lon: float) -> floa
     if session.get(Dem, dem_id) is None:
         raise InvalidError(f"no DEM {dem_id}", ["body", "dem_id"])
     grid = dem_cache.get_grid(session, dem_id)
-    x, y = transformer(WGS84, grid.crs).transform(lon, lat)
+    x, y = grid.link.from_wgs84(lon, lat)
     if not grid.contains(x, y):
         raise InvalidError(
             f"camera position ({lat}, {lon}) is outside DEM {dem_id}", ["body", "latitude"]

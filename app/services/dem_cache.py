@@ -9,8 +9,9 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.db.models import Dem
-from app.errors import NotFoundError
+from app.errors import ConflictError, NotFoundError
 from app.geo.dem import DemGrid, grid_from_geotiff
+from app.geo.errors import GeoError
 
 _MAX = 8
 _lock = threading.Lock()
@@ -32,8 +33,16 @@ def get_grid(session: Session, dem_id: int) -> DemGrid:
         if grid is not None:
             _grids.move_to_end(key)
             return grid
-    blob = session.scalar(select(Dem.data).where(Dem.id == dem_id))
-    grid = grid_from_geotiff(blob)
+    blob, link = session.execute(
+        select(Dem.data, Dem.datum_transformation).where(Dem.id == dem_id)
+    ).one()
+    try:
+        grid = grid_from_geotiff(blob, link)
+    except GeoError as exc:
+        raise ConflictError(
+            f"DEM {dem_id} was stored before datum transformations were recorded, and its "
+            f"datum needs one: {exc.message}; upload it again with it"
+        ) from exc
     with _lock:
         for stale in [k for k in _grids if k[0] == dem_id]:
             del _grids[stale]

@@ -17,6 +17,7 @@ from app.geo.dem import describe, prepare_dem
 from app.geo.errors import GeoError
 from app.geo.hillshade import hillshade_png
 from app.services import dem_cache
+from app.services.datums import max_error_m, site_from_request
 
 _png_lock = threading.Lock()
 _pngs: OrderedDict[tuple[int, str], tuple[bytes, list[float]]] = OrderedDict()
@@ -30,12 +31,14 @@ def create_dem(
     nodata: float | None,
     actor: str,
     height_sigma_m: float = 5.0,
+    datum: dict[str, object] | None = None,
 ) -> Dem:
-    """Store an uploaded GeoTIFF as a metric DEM."""
+    """Store an uploaded GeoTIFF as a metric DEM with its datum transformation to WGS84."""
     if not name.strip():
         raise InvalidError("name must not be empty", ["body", "name"])
+    site = site_from_request(session, datum or {})
     try:
-        prep = prepare_dem(data, nodata)
+        prep = prepare_dem(data, nodata, site, max_error_m())
     except GeoError as exc:
         raise InvalidError(exc.message, ["body", exc.field or "file"]) from exc
     facts = describe(prep.grid)
@@ -50,6 +53,7 @@ def create_dem(
         resampled=prep.resampled,
         sha256=prep.sha256,
         data=prep.blob,
+        datum_transformation=prep.grid.link.record(),
         height_sigma_m=height_sigma_m,
         **facts,
     )

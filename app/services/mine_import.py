@@ -15,6 +15,7 @@ from sqlalchemy.orm import Session
 
 from app.db.models import Mine
 from app.errors import ConflictError, InvalidError
+from app.services.datums import site_from_request
 from app.services.mines import create_mine, update_mine
 
 XY_ORDERS = ("easting_northing", "northing_easting")
@@ -152,10 +153,13 @@ def import_mines(
     on_conflict: str,
     xy_order: str,
     actor: str,
+    datum: dict[str, Any] | None = None,
 ) -> list[tuple[Mine, str]]:
-    """Validate every record, then create or update them all (one transaction)."""
+    """Validate every record, then create or update them all (one transaction); `datum`
+    holds the site transformation fields that apply to every record."""
     if on_conflict not in ("error", "update"):
         raise InvalidError("on_conflict must be 'error' or 'update'", ["body", "on_conflict"])
+    site_from_request(session, datum or {})  # the form's datum fields, checked once
     looks_json = filename.lower().endswith((".json", ".geojson")) or text.lstrip().startswith("{")
     records = parse_geojson(text, crs) if looks_json else parse_csv(text, crs, xy_order)
     seen: set[str] = set()
@@ -173,6 +177,7 @@ def import_mines(
         raise ConflictError(f"licences already stored: {sorted(existing)}; use on_conflict=update")
     out = []
     for r in records:
+        r.update({k: v for k, v in (datum or {}).items() if v is not None})
         loc = tuple(r.pop("_loc"))
         if r["licence_no"] in existing:
             out.append((update_mine(session, existing[r["licence_no"]], r, actor, loc), "updated"))

@@ -39,23 +39,27 @@ def _check_licence_free(session: Session, licence_no: str, mine_id: int | None =
         raise ConflictError(f"licence_no {licence_no!r} is already used by mine {other}")
 
 
+def _datum_needs_area(data: dict[str, Any], field: str, loc: tuple[str | int, ...]) -> None:
+    """A CRS or site transformation only means something with the area it applies to."""
+    if data.get(field) is not None:
+        return
+    for k in ("crs", "towgs84", "convention", "pipeline", "site_transformation"):
+        if data.get(k) is not None:
+            raise InvalidError(f"{k} applies to {field}: send them together", [*loc, k])
+
+
 def create_mine(
     session: Session, data: dict[str, Any], actor: str, loc: tuple[str | int, ...] = ("body",)
 ) -> Mine:
     """A new mine from validated fields plus `licensed_area` and `crs`."""
-    area = read_area(
-        data["licensed_area"],
-        data.get("crs") or "EPSG:4326",
-        "licensed_area",
-        loc,
-        close_rings=bool(data.get("_close_rings")),
-    )
+    area = read_area(session, data, "licensed_area", loc, bool(data.get("_close_rings")))
     _check_dates(data.get("valid_from"), data.get("valid_to"), list(loc))
     _check_licence_free(session, data["licence_no"])
     mine = Mine(
         **{k: data[k] for k in MINE_FIELDS if data.get(k) is not None},
         licensed_area=area.geojson,
         source_crs=area.source_crs,
+        datum_transformation=area.datum_transformation,
         area_m2=area.area_m2,
     )
     session.add(mine)
@@ -89,19 +93,15 @@ def update_mine(
     """Change the given fields of a mine (others stay as they are)."""
     mine = get_mine(session, mine_id)
     changes: dict[str, Any] = {}
+    _datum_needs_area(data, "licensed_area", loc)
     if data.get("licensed_area") is not None:
-        area = read_area(
-            data["licensed_area"],
-            data.get("crs") or "EPSG:4326",
-            "licensed_area",
-            loc,
-            close_rings=bool(data.get("_close_rings")),
-        )
+        area = read_area(session, data, "licensed_area", loc, bool(data.get("_close_rings")))
         mine.licensed_area, mine.source_crs, mine.area_m2 = (
             area.geojson,
             area.source_crs,
             area.area_m2,
         )
+        mine.datum_transformation = area.datum_transformation
         changes["licensed_area"] = {"area_m2": round(area.area_m2, 1)}
     if data.get("licence_no") is not None:
         _check_licence_free(session, data["licence_no"], mine.id)
@@ -131,12 +131,13 @@ def delete_mine(session: Session, mine_id: int, actor: str) -> None:
 
 def create_zone(session: Session, data: dict[str, Any], actor: str) -> RestrictedZone:
     """A new restricted zone."""
-    area = read_area(data["area"], data.get("crs") or "EPSG:4326", "area")
+    area = read_area(session, data, "area")
     zone = RestrictedZone(
         name=data["name"],
         description=data.get("description") or "",
         area=area.geojson,
         source_crs=area.source_crs,
+        datum_transformation=area.datum_transformation,
         area_m2=area.area_m2,
     )
     session.add(zone)
@@ -157,9 +158,11 @@ def update_zone(session: Session, zone_id: int, data: dict[str, Any], actor: str
     """Change the given fields of a restricted zone."""
     zone = get_zone(session, zone_id)
     changes: dict[str, Any] = {}
+    _datum_needs_area(data, "area", ("body",))
     if data.get("area") is not None:
-        area = read_area(data["area"], data.get("crs") or "EPSG:4326", "area")
+        area = read_area(session, data, "area")
         zone.area, zone.source_crs, zone.area_m2 = area.geojson, area.source_crs, area.area_m2
+        zone.datum_transformation = area.datum_transformation
         changes["area"] = {"area_m2": round(area.area_m2, 1)}
     for k in ("name", "description"):
         if data.get(k) is not None:

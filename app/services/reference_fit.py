@@ -9,13 +9,16 @@ from typing import Any
 import numpy as np
 from sqlalchemy.orm import Session
 
-from app.errors import InvalidError
+from app.errors import InvalidError, loc_of
 from app.geo.calib_report import reference_points_report
 from app.geo.camera import Intrinsics, Mount
+from app.geo.crs import parse_crs
+from app.geo.datums import link_for
 from app.geo.errors import GeoError
 from app.geo.mount_fit import Problem, RefPoints, fit
 from app.services import calibrations as cal_service
 from app.services.cameras import get_camera
+from app.services.datums import max_error_m, site_from_request
 from app.services.spatial import geo_error, site_for
 
 DEFAULT_HFOV_DEG = 60.0
@@ -38,6 +41,33 @@ def _intrinsics(
         )
     f = (w / 2) / math.tan(math.radians(DEFAULT_HFOV_DEG / 2))
     return Intrinsics.linear(f, f, (w - 1) / 2, (h - 1) / 2), f"{DEFAULT_HFOV_DEG:g}° guess"
+
+
+def _to_wgs84(session: Session, body: dict[str, Any]) -> dict[str, Any] | None:
+    """Give points given as x/y in `crs` their WGS84 latitude and longitude (in place);
+    the datum transformation's record, or None when all points are WGS84."""
+    pts = body["points"]
+    xy = [i for i, p in enumerate(pts) if p.get("x") is not None]
+    if not xy:
+        return None
+    if not body.get("crs"):
+        raise InvalidError("points give x and y: say their crs", ["body", "crs"])
+    site = site_from_request(session, body)
+    xs = np.array([pts[i]["x"] for i in xy], float)
+    ys = np.array([pts[i]["y"] for i in xy], float)
+    try:
+        link = link_for(parse_crs(body["crs"], "crs"), xs, ys, site, max_error_m())
+        lon, lat = link.to_wgs84(xs, ys)
+    except GeoError as exc:
+        raise InvalidError(exc.message, ["body", *loc_of(exc.field)]) from exc
+    for k, i in enumerate(xy):
+        if not (np.isfinite(lon[k]) and np.isfinite(lat[k]) and abs(lat[k]) <= 90):
+            raise InvalidError(
+                f"x, y = {xs[k]}, {ys[k]} is not a place on Earth in {body['crs'][:80]}",
+                ["body", "points", i],
+            )
+        pts[i] = {**pts[i], "longitude": float(lon[k]), "latitude": float(lat[k])}
+    return link.record()
 
 
 def _points(body: dict[str, Any], w: int, h: int) -> RefPoints:
@@ -78,6 +108,7 @@ def fit_and_store(
     intr, intr_from = _intrinsics(body, base, free, w, h)
     mount = Mount(**{**base["mount"], **(body.get("initial_mount") or {})})
     site = site_for(session, cam, active)
+    datum = _to_wgs84(session, body)
     pts = _points(body, w, h)
     missing = ~np.isfinite(pts.height)
     if missing.any():
@@ -95,6 +126,7 @@ def fit_and_store(
     summary = res.summary()
     summary["intrinsics_from"] = intr_from
     summary["heights_from_dem"] = [int(i) for i in np.flatnonzero(missing)]
+    summary["datum_transformation"] = datum
     intrinsics = cal_service.intrinsics_json(res.intr)
     out: dict[str, Any] = {"fit": summary, "calibration": None}
     if not body.get("save", True):

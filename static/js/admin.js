@@ -2,6 +2,7 @@
 // reference-point tool (pixel in the picture + point on the map, repeated, then a fit).
 import { api, describe } from "./api.js";
 import { el, when } from "./dom.js";
+import { datumLabel, reload as reloadSites } from "./sites.js";
 
 const pairs = [];
 let pending = null; // a picked pixel waiting for its map point
@@ -35,6 +36,7 @@ async function deliveries(id) {
 function form(id, handler) {
   document.getElementById(id).onsubmit = async (ev) => {
     ev.preventDefault();
+    ev.target.querySelector(".error")?.remove(); // a refusal is gone once the form is sent again
     try {
       await handler(new FormData(ev.target), ev.target);
       await refreshLists();
@@ -73,13 +75,16 @@ export function initAdmin(state) {
   form("import-form", async (f) => {
     const body = new FormData();
     body.append("file", f.get("file"));
-    if (f.get("crs")) body.append("crs", f.get("crs"));
+    for (const k of ["crs", "xy_order", "towgs84", "site_transformation"]) if (f.get(k)) body.append(k, f.get(k));
     const csrf = decodeURIComponent((document.cookie.match(/(?:^|; )pitwatch_csrf=([^;]+)/) || [])[1] || "");
     const r = await fetch("/api/v1/mines/import", { method: "POST", body, headers: { "X-CSRF-Token": csrf } });
     const j = await r.json();
     if (!r.ok) throw new Error(describe(j.detail));
+    const how = j.items[0]?.datum_transformation;
     document.getElementById("import-result").textContent =
-      `imported: ${j.created.length} created, ${j.updated.length} updated`;
+      `imported: ${j.created.length} created, ${j.updated.length} updated` +
+      (how ? ` · ${datumLabel(how)}` : "");
+    await reloadSites(); // the imported mines on the map and in the mine list
   });
   document.getElementById("rp-clear").onclick = () => { pairs.length = 0; document.getElementById("rp-list").replaceChildren(); };
   document.getElementById("rp-fit").onclick = async () => {

@@ -23,9 +23,17 @@ async function onMap(title, geometry) {
   }
 }
 
-async function reload() {
+// the map and the site lists again (after an edit here or a mine import)
+export async function reload() {
   await refreshMap(state);
   await lists();
+}
+
+// how an object's CRS was tied to WGS84, and how accurately (DESIGN.md §3)
+export function datumLabel(t) {
+  if (!t) return "datum transformation not recorded";
+  const acc = t.accuracy_m == null ? "accuracy not stated" : `±${t.accuracy_m} m`;
+  return `${t.description} (${acc})`;
 }
 
 function listItem(label, actions) {
@@ -35,7 +43,7 @@ function listItem(label, actions) {
 async function lists() {
   const form = (id) => document.getElementById(id);
   document.getElementById("admin-mine-list").replaceChildren(...[...state.mines.values()].map((m) => listItem(
-    `${m.name} (${m.licence_no}) ${m.valid_from ?? ""}–${m.valid_to ?? ""}`, [
+    `${m.name} (${m.licence_no}) ${m.valid_from ?? ""}–${m.valid_to ?? ""} · ${m.crs}: ${datumLabel(m.datum_transformation)}`, [
       ["Edit area", async () => {
         try {
           const g = await onMap(`Licensed area of ${m.name}`, m.licensed_area);
@@ -47,7 +55,8 @@ async function lists() {
         try { await api(`/mines/${m.id}`, { method: "DELETE" }); await reload(); } catch (e) { problem(form("mine-form"), e); }
       }],
     ])));
-  document.getElementById("admin-zone-list").replaceChildren(...[...state.zones.values()].map((z) => listItem(z.name, [
+  document.getElementById("admin-zone-list").replaceChildren(...[...state.zones.values()].map((z) => listItem(
+    `${z.name} · ${z.crs}: ${datumLabel(z.datum_transformation)}`, [
     ["Edit area", async () => {
       try {
         const g = await onMap(`Restricted zone ${z.name}`, z.area);
@@ -128,7 +137,9 @@ export function takeMapClick(lat, lon) {
 export async function initSites(s) {
   state = s;
   const dems = (await api("/dems")).items;
-  document.getElementById("camera-dem").replaceChildren(...dems.map((d) => el("option", { value: d.id }, d.name)));
+  document.getElementById("camera-dem").replaceChildren(...dems.map((d) => el(
+    "option", { value: d.id, title: datumLabel(d.datum_transformation) },
+    `${d.name} (${d.crs}; ${datumLabel(d.datum_transformation)})`)));
   document.getElementById("mine-form").onsubmit = async (ev) => {
     ev.preventDefault();
     const f = new FormData(ev.target);

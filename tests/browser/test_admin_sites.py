@@ -268,3 +268,38 @@ def test_alarm_filters_paging_and_wall_screen(browser, tmp_path: Path) -> None: 
         assert abs(img["height"] - canvas["height"]) < 1
         page.screenshot(path=str(SHOTS / "wall-camera-1080p.png"))
         assert errors == [], errors
+
+
+def test_import_form_takes_the_site_transformation_and_lists_it(browser, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """A Xian 1980 corner list printed X = northing: refused without its towgs84 (the
+    message is shown), imported with it; the mine list says how it was transformed."""
+    env = server_env(f"sqlite:///{tmp_path / 'datum.db'}", tmp_path)
+    csv = tmp_path / "corners.csv"
+    corners = [(2_860_000, 489_000), (2_860_000, 489_500), (2_860_500, 489_500)]
+    csv.write_text(
+        "mine,ring,point,x,y\n"
+        + "".join(f"Dongkeng,0,{i},{x},{y}\n" for i, (x, y) in enumerate(corners))
+    )
+    with running_server(env) as base, httpx.Client(base_url=base, timeout=60) as c:
+        _user(c, "root", "admin")
+        page = browser.new_page(viewport={"width": 1600, "height": 900})
+        errors = _watch(page)
+        sign_in(page, base, "root", PASSWORD)
+        page.click("button[data-tab=admin]")
+        page.set_input_files("#import-form input[name=file]", str(csv))
+        page.fill("#import-form input[name=crs]", "EPSG:2383")
+        page.select_option("#import-form select[name=xy_order]", "northing_easting")
+        page.click("#import-form button")
+        try:
+            page.locator("#import-form .error", has_text="Xian 1980").wait_for(timeout=20000)
+        finally:
+            page.screenshot(path=str(SHOTS / "admin-import-datum-refused.png"))
+        page.fill("#import-form input[name=towgs84]", "24,-123,-94,0.02,-0.25,-0.13,1.1")
+        page.click("#import-form button")
+        page.locator("#import-result", has_text="7-parameter Helmert").wait_for(timeout=20000)
+        assert page.locator("#import-form .error").count() == 0
+        item = page.locator("#admin-mine-list li", has_text="Dongkeng")
+        item.wait_for(timeout=5000)
+        assert "EPSG:2383" in item.inner_text() and "accuracy not stated" in item.inner_text()
+        page.screenshot(path=str(SHOTS / "admin-import-datum.png"))
+        assert [e for e in errors if "422" not in e] == []

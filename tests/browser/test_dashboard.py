@@ -37,7 +37,8 @@ def test_sign_in_map_live_alarm_workflow_and_camera_view(browser, tmp_path: Path
             json={"username": "chen", "role": "supervisor", "password": "a long enough password"},
         )
         assert r.status_code == 201, r.text
-        post_frame(c, s, t0())
+        shot_at = t0()  # the frame and the alarm's detection share a time (boxes within 5 s)
+        post_frame(c, s, shot_at)
         page = browser.new_page(viewport={"width": 1600, "height": 900})
         errors: list[str] = []
         page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
@@ -65,7 +66,7 @@ def test_sign_in_map_live_alarm_workflow_and_camera_view(browser, tmp_path: Path
         page.screenshot(path=str(SHOTS / "map.png"))
 
         page.click("button[data-tab=alarms]")
-        alarm_id = raise_alarm(c, s, "ui")["alarm_id"]
+        alarm_id = raise_alarm(c, s, "ui", at=shot_at)["alarm_id"]
         row = page.locator(f"tr[data-alarm='{alarm_id}']")
         row.wait_for(timeout=2000)  # live over /events, no reload
         assert "cross_border" in row.inner_text() and "open" in row.inner_text()

@@ -13,7 +13,7 @@ from pyproj import Transformer
 from app.geo.camera import CameraModel, Intrinsics, Mount
 from app.geo.dem import prepare_dem
 from app.geo.errors import GeoError
-from app.geo.mount_fit import Problem, RefPoints, fit
+from app.geo.mount_fit import GROUND_CLEARANCE_M, Problem, RefPoints, fit
 from app.geo.spatial import Site, locate
 from tests.conftest import DEMS, SHARED
 from tests.geo.helpers import site_for, synthetic_grid
@@ -140,6 +140,31 @@ def test_position_height_and_focal_recovered(site: Site) -> None:
     )
     assert abs(res.intr.stops[0].fx - 1400.0) < 0.5
     assert res.rms_px < 0.05
+
+
+def test_free_height_is_kept_above_the_ground(site: Site) -> None:
+    """Points 90 m too low (a datum error) pull a free camera height 25 m under the hill
+    it stands on, where every ray would start inside the terrain; the soft floor keeps the
+    fitted camera at the DEM + GROUND_CLEARANCE_M, and its rays still find the ground."""
+    pts = _reference_points(site, np.random.default_rng(2), 0.0)
+    e0, n0 = site.frame.lonlat_to_enu(np.array([LON]), np.array([LAT]))
+    ground = float(site.frame.ground_height(e0, n0)[0])
+    assert 60 < site.camera_h - ground < 70  # the camera stands ~65 m above the hilltop
+    low = replace(pts, height=pts.height - 90.0)
+    prob = Problem(
+        site, INTR, TRUE, W, H, ("azimuth_offset", "tilt_offset", "roll", "camera_height")
+    )
+    res = fit(prob, low, leave_one_out=False)
+    assert res.position is not None and res.camera_above_ground_m is not None
+    assert res.position["height_m"] - ground == pytest.approx(res.camera_above_ground_m, abs=0.01)
+    assert GROUND_CLEARANCE_M - 0.5 < res.camera_above_ground_m < GROUND_CLEARANCE_M + 2.0
+    assert res.summary()["camera_above_ground_m"] == res.camera_above_ground_m
+    assert all(p["ray_status"] != "below_terrain" for p in res.points)
+    assert sum(p["ray_status"] == "located" for p in res.points) >= 7
+    # the same points 90 m too high: the camera goes up, the floor does not act
+    high = fit(prob, replace(pts, height=pts.height + 90.0), leave_one_out=False)
+    assert high.position is not None and abs(high.position["height_m"] - 450.0) < 1.0
+    assert high.rms_px < 0.1
 
 
 def test_refuses_too_few_points(site: Site) -> None:

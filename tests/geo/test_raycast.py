@@ -10,9 +10,17 @@ from scipy.optimize import brentq
 
 from app.geo.camera import CameraModel, Intrinsics, Mount
 from app.geo.dem import prepare_dem
-from app.geo.local import EARTH_RADIUS_M
-from app.geo.raycast import LOCATED, NO_DATA, OUT_OF_DEM, SKY, cast_rays
-from app.geo.raymarch import march_reference
+from app.geo.local import EARTH_RADIUS_M, ground_scale
+from app.geo.raycast import (
+    BELOW_TERRAIN,
+    LOCATED,
+    NO_DATA,
+    OUT_OF_DEM,
+    SKY,
+    STATUS_NAMES,
+    cast_rays,
+)
+from app.geo.raymarch import march_numpy, march_reference
 from app.geo.spatial import locate, project
 from tests.conftest import DEMS
 from tests.geo.helpers import site_for, synthetic_grid
@@ -32,11 +40,13 @@ def _exact(site, fn, d: np.ndarray, hc: float) -> float:  # type: ignore[no-unty
     ue, un, s = d[0] / hn, d[1] / hn, d[2] / hn
 
     def f(dd: float) -> float:
-        x, y = site.frame.to_dem.transform(dd * ue, dd * un)
+        g = dd * ground_scale(hc + s * dd)  # the ground under the ray point
+        x, y = site.frame.to_dem.transform(g * ue, g * un)
         return float(fn(np.array(x), np.array(y))) - (hc + s * dd)
 
     ds = np.arange(3.0, 9000.0, 0.5)
-    x, y = site.frame.to_dem.transform(ds * ue, ds * un)
+    g = ds * ground_scale(hc + s * ds)
+    x, y = site.frame.to_dem.transform(g * ue, g * un)
     fs = fn(np.asarray(x), np.asarray(y)) - (hc + s * ds)
     i = int(np.argmax(fs >= 0))  # first sample at or under the terrain
     return brentq(f, ds[i - 1], ds[i], xtol=1e-9)
@@ -132,6 +142,37 @@ def test_statuses_sky_out_of_dem_no_data() -> None:
     site2 = site_for(grid2, LON, LAT, 300.0)
     res2 = cast_rays(site2.terrain, site2.frame, 300.0, _dirs(np.array([45.0]), np.array([-2.0])))
     assert res2.status[0] == OUT_OF_DEM
+
+
+def test_camera_below_the_terrain_is_not_located() -> None:
+    """A camera under a plane: every ray starts inside the terrain, so none is "located"
+    (it used to be, at the 2 m minimum range); one above it locates as before, also at a
+    long minimum range that starts under the ground."""
+    grid = synthetic_grid(LON, LAT, 6000, 20.0, lambda x, y: 100.0 + 0 * x)
+    site = site_for(grid, LON, LAT, 90.0)
+    d = _dirs(np.array([0.0, 90.0, 200.0, 300.0]), np.array([-30.0, -1.0, 0.0, 20.0]))
+    res = cast_rays(site.terrain, site.frame, 90.0, d)
+    assert STATUS_NAMES[BELOW_TERRAIN] == "below_terrain"
+    assert (res.status == BELOW_TERRAIN).all(), res.status
+    assert np.isnan(res.ground).all()
+    for march in (march_reference, march_numpy):
+        st, _ = march(site.terrain, site.frame, 90.0, d)
+        assert (st == BELOW_TERRAIN).all(), (march.__name__, st)
+    loc = locate(site, _wide_camera(0.0, -20.0), np.array([[960.0, 900.0]]))
+    assert loc.status == ["below_terrain"] and np.isnan(loc.lat).all()
+    above = cast_rays(site.terrain, site.frame, 103.0, d[:1])
+    assert above.status[0] == LOCATED and above.distance[0] == pytest.approx(
+        3.0 / math.tan(math.radians(30.0)), rel=1e-3
+    )
+    for march in (march_reference, march_numpy):
+        st, dist = march(site.terrain, site.frame, 103.0, d[:1])
+        assert st[0] == LOCATED and dist[0] == pytest.approx(above.distance[0], abs=0.05)
+    # a camera above the ground whose ray meets it inside a long minimum range: a hit there
+    far = cast_rays(site.terrain, site.frame, 103.0, d[:1], min_range_m=200.0)
+    assert far.status[0] == LOCATED and far.distance[0] == pytest.approx(200.0)
+    for march in (march_reference, march_numpy):
+        st, dist = march(site.terrain, site.frame, 103.0, d[:1], min_range=200.0)
+        assert st[0] == LOCATED and dist[0] == pytest.approx(200.0)
 
 
 def _wide_camera(pan: float, tilt: float) -> CameraModel:

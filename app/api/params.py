@@ -1,0 +1,87 @@
+"""Request and answer types shared by several routers."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from fastapi import Form
+from pydantic import Field
+
+from app.api.schemas import In, Out
+from app.errors import InvalidError
+
+
+class DatumFields(In):
+    """The site's own transformation to WGS84, for a CRS whose datum PROJ cannot tie to it."""
+
+    towgs84: list[Annotated[float, Field(strict=True)]] | None = Field(
+        default=None,
+        min_length=3,
+        max_length=7,
+        description="3 or 7 Helmert parameters to WGS84: dx, dy, dz (m), rx, ry, rz "
+        "(arc-seconds), ds (ppm)",
+    )
+    convention: Literal["position_vector", "coordinate_frame"] | None = Field(
+        default=None, description="rotation convention of towgs84 (default position_vector)"
+    )
+    pipeline: str | None = Field(
+        default=None,
+        min_length=1,
+        max_length=4000,
+        description="a PROJ pipeline from the CRS (x = easting) to WGS84 lon/lat degrees",
+    )
+    site_transformation: str | None = Field(
+        default=None,
+        min_length=1,
+        max_length=100,
+        description="the name of a registered site transformation",
+    )
+
+
+class DatumTransformationOut(Out):
+    """The transformation between an object's source CRS and WGS84, and its accuracy."""
+
+    method: str = Field(
+        description="none (WGS84 datum), epsg (PROJ's database), coincident (datum agrees "
+        "with WGS84 to the stated accuracy), bound (TOWGS84 in the CRS), towgs84 or pipeline "
+        "(the site's own)"
+    )
+    description: str
+    accuracy_m: float | None = Field(description="stated accuracy; null when unknown")
+    note: str | None
+    datum: str
+    site: dict[str, Any] | None
+    pipeline: str = Field(description="the exact PROJ pipeline used (CRS -> WGS84 lon/lat)")
+    via: str | None = Field(
+        default=None,
+        description="a pure re-projection run first (a resampled DEM's grid -> its source CRS)",
+    )
+
+
+def _towgs84_form(text: str | None) -> list[float] | None:
+    """'dx,dy,dz[,rx,ry,rz,ds]' as numbers."""
+    if text is None or not text.strip():
+        return None
+    try:
+        return [float(v) for v in text.replace(";", ",").split(",")]
+    except ValueError as exc:
+        raise InvalidError(
+            "towgs84 must be 3 or 7 comma-separated numbers", ["body", "towgs84"]
+        ) from exc
+
+
+def datum_form(
+    towgs84: Annotated[
+        str | None, Form(max_length=400, description="dx,dy,dz[,rx,ry,rz,ds]")
+    ] = None,
+    convention: Annotated[Literal["position_vector", "coordinate_frame"] | None, Form()] = None,
+    pipeline: Annotated[str | None, Form(max_length=4000)] = None,
+    site_transformation: Annotated[str | None, Form(max_length=100)] = None,
+) -> dict[str, Any]:
+    """The datum fields of a multipart form as a dict like DatumFields'."""
+    return {
+        "towgs84": _towgs84_form(towgs84),
+        "convention": convention or None,
+        "pipeline": pipeline or None,
+        "site_transformation": site_transformation or None,
+    }
