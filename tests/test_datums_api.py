@@ -284,6 +284,7 @@ CAL = {
 }
 
 
+@pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)  # geometry, not storage
 @pytest.mark.parametrize(("name", "nodata"), SHARED_DEMS, ids=[d[0][:6] for d in SHARED_DEMS])
 def test_locate_height_is_the_dem_height_at_the_returned_position(
     client: TestClient, name: str, nodata: float | None
@@ -346,6 +347,7 @@ def test_locate_height_is_the_dem_height_at_the_returned_position(
     assert np.nanmax(dh) < 0.5, dh
 
 
+@pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)  # geometry, not storage
 def test_reference_points_in_a_survey_crs_fit_like_their_wgs84_twins(client: TestClient) -> None:
     """The Aletsch GCP file as surveyed (LV03 x/y) fits exactly like the same points
     converted by pyproj to WGS84; the fit names the transformation; bad bodies are 422s."""
@@ -385,6 +387,7 @@ def test_reference_points_in_a_survey_crs_fit_like_their_wgs84_twins(client: Tes
     assert r.status_code == 422 and r.json()["detail"][0]["loc"][:3] == ["body", "points", 0]
 
 
+@pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)  # geometry, not storage
 def test_geographic_dem_on_another_datum_keeps_its_transformation(client: TestClient) -> None:
     """Xian 1980 geographic (EPSG:4610) with the site's towgs84 is resampled to UTM on its
     own datum; the stored height at a source cell, found through an independent pyproj
