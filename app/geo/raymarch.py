@@ -20,20 +20,10 @@ from app.geo.raycast import (
     OUT_OF_DEM,
     SKY,
     Terrain,
-    _lookup,
+    _height_at,
     _ray_lookup,
     _surface,
 )
-
-
-@numba.njit(cache=True)
-def _under_camera(
-    h: np.ndarray, tc: np.ndarray, tr: np.ndarray, e0: float, n0: float, sp: float
-) -> float:
-    """The surface height under the camera itself (NaN off the DEM or on no-data)."""
-    ok, c, r = _lookup(tc, tr, e0, n0, sp, 0.0, 0.0)
-    t = _surface(h, c, r) if ok else np.nan
-    return t if np.isfinite(t) else np.nan
 
 
 @numba.njit(parallel=True, cache=True)
@@ -69,7 +59,7 @@ def _reference(
                 out[k, 0] = NO_DATA
                 break
             f = t - (hc + s[k] * d + cc * d * d)
-            if f >= 0 and d == dmin and hc < _under_camera(h, tc, tr, e0, n0, sp):
+            if f >= 0 and d == dmin and hc < _height_at(h, tc, tr, e0, n0, sp, 0.0, 0.0):
                 out[k, 0] = BELOW_TERRAIN  # starts inside the terrain, as the camera: no hit
                 out[k, 1] = d
                 break
@@ -191,7 +181,9 @@ def march_numpy(
         )
         return np.where(inside, t, np.inf)
 
-    under = float(_under_camera(h, frame.tab_col, frame.tab_row, frame.e0, frame.n0, frame.spacing))
+    under = float(
+        _height_at(h, frame.tab_col, frame.tab_row, frame.e0, frame.n0, frame.spacing, 0.0, 0.0)
+    )
     while active.size and d <= max_range:
         dd = np.full(active.size, d)
         t = surface(active, dd)
