@@ -11,12 +11,27 @@ from app.config import get_settings
 from app.errors import ServiceError
 
 
+def _say(line: str) -> None:
+    """One log line on stderr, at once."""
+    print(line, file=sys.stderr, flush=True)
+
+
+def _reachable_url() -> str:
+    """The configured database URL, once a server database answers (PITWATCH_DB_WAIT_S)."""
+    from app.db.ready import wait_for_database
+
+    url = get_settings().resolved_database_url()
+    if not url.startswith("sqlite"):
+        wait_for_database(url, get_settings().db_wait_s, _say)
+    return url
+
+
 def _session():  # type: ignore[no-untyped-def]
     """A database session on the configured database (migrated first)."""
     from app.db.engine import make_engine, make_session_factory
     from app.db.migrate import upgrade
 
-    url = get_settings().resolved_database_url()
+    url = _reachable_url()
     upgrade(url)
     return make_session_factory(make_engine(url))()
 
@@ -25,7 +40,7 @@ def cmd_migrate(_: argparse.Namespace) -> int:
     """Apply all migrations."""
     from app.db.migrate import upgrade
 
-    url = get_settings().resolved_database_url()
+    url = _reachable_url()
     upgrade(url)
     print(f"database at {_redact(url)} is at the newest schema")
     return 0
@@ -36,6 +51,16 @@ def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     settings = get_settings()
+    if args.workers < 1:
+        print("error: --workers must be at least 1", file=sys.stderr)
+        return 2
+    if args.workers > 1 and settings.resolved_database_url().startswith("sqlite"):
+        print(
+            "error: --workers > 1 needs PostgreSQL (set PITWATCH_DATABASE_URL=postgresql://...):"
+            " on SQLite, live events would reach only the process that raised them",
+            file=sys.stderr,
+        )
+        return 2
     cmd_migrate(args)
     host, port = args.host or settings.host, args.port or settings.port
     print(
@@ -49,7 +74,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
         port=port,
         workers=args.workers,
         log_level=args.log_level,
-        proxy_headers=True,
+        # X-Forwarded-For / -Proto only from PITWATCH_TRUSTED_PROXIES; none by default
+        proxy_headers=bool(settings.trusted_proxies),
+        forwarded_allow_ips=settings.trusted_proxies or None,
         timeout_graceful_shutdown=5,
     )
     return 0
@@ -257,7 +284,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("serve", help="migrate the database and run the server")
     s.add_argument("--host")
     s.add_argument("--port", type=int)
-    s.add_argument("--workers", type=int, default=1, help="API processes (PostgreSQL only)")
+    s.add_argument("--workers", type=int, default=1, help="API processes (>1: PostgreSQL only)")
     s.add_argument("--log-level", default="info")
     s.set_defaults(func=cmd_serve)
 
@@ -341,12 +368,24 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `pitwatch` command."""
+    from pydantic import ValidationError
+
+    from app.db.ready import DatabaseUnreachableError
+
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
     except ServiceError as exc:
         print(f"error: {exc.message}", file=sys.stderr)
         return 2
+    except ValidationError as exc:  # a PITWATCH_* setting
+        for e in exc.errors():
+            name = "PITWATCH_" + "_".join(str(p) for p in e["loc"]).upper()
+            print(f"error: {name}: {e['msg']}", file=sys.stderr)
+        return 2
+    except DatabaseUnreachableError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import ipaddress
 from functools import lru_cache
 from pathlib import Path
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -22,19 +23,66 @@ class Settings(BaseSettings):
     )
     host: str = "127.0.0.1"
     port: int = 8000
+    trusted_proxies: str = Field(
+        default="",
+        description="comma-separated proxy IPs/CIDRs whose X-Forwarded-For is believed; "
+        "empty: none",
+    )
+    db_wait_s: float = Field(
+        default=60.0, ge=0, description="how long serve waits for the database at start"
+    )
+
+    @field_validator("trusted_proxies")
+    @classmethod
+    def _proxies_are_networks(cls, v: str) -> str:
+        """Each item an IP address or CIDR network, normalised (`10.0.0.0/8,::1/128`)."""
+        nets = []
+        for item in (i.strip() for i in v.split(",")):
+            if item:
+                try:
+                    nets.append(str(ipaddress.ip_network(item, strict=False)))
+                except ValueError as exc:
+                    raise ValueError(f"not an IP address or CIDR network: {item!r}") from exc
+        return ",".join(nets)
+
     max_json_bytes: int = Field(
         default=1_048_576, ge=1024, description="largest JSON body accepted"
     )
     max_upload_bytes: int = Field(
-        default=200 * 1_048_576, ge=1024, description="largest upload accepted"
+        default=200 * 1_048_576, ge=1024, description="largest upload (DEM, licence file) accepted"
+    )
+    max_frame_bytes: int = Field(
+        default=20 * 1_048_576, ge=1024, description="largest camera frame upload accepted"
+    )
+    max_concurrent_uploads: int = Field(
+        default=4, ge=1, le=1000, description="uploads one process takes at once (503 past it)"
+    )
+    max_image_pixels: int = Field(
+        default=50_000_000,
+        ge=1,
+        description="largest frame or calibration image, width x height as its header declares",
+    )
+    max_dem_cells: int = Field(
+        default=100_000_000, ge=1, description="largest DEM upload, cells as its header declares"
     )
     bootstrap_admin_key: str | None = Field(
         default=None, description="accepted as an admin API key"
     )
     session_ttl_s: int = Field(default=12 * 3600, ge=60)
     cookie_secure: bool = False
-    login_max_failures: int = Field(default=5, ge=1, description="failed logins allowed per window")
+    login_max_failures: int = Field(
+        default=5, ge=1, description="failed logins per user and address before the delay"
+    )
     login_window_s: int = Field(default=900, ge=1)
+    login_delay_s: float = Field(
+        default=30.0, gt=0, description="wait after the limit; doubles with each further failure"
+    )
+    login_user_max_failures: int = Field(
+        default=50, ge=1, description="failed logins per user per window, from all addresses"
+    )
+    login_ip_max_failures: int = Field(
+        default=20, ge=1, description="failed logins per address per window, for all users"
+    )
     datum_max_error_m: float = Field(
         default=5.0,
         gt=0,
@@ -56,13 +104,34 @@ class Settings(BaseSettings):
     evidence_window_s: float = Field(default=30.0, ge=0, description="frame-to-detection gap")
     max_future_s: float = Field(default=300.0, ge=0, description="captured_at ahead of now")
 
+    # live event streams (SSE)
+    max_event_streams: int = Field(default=500, ge=1, description="open streams per process")
+    max_event_streams_per_principal: int = Field(
+        default=20, ge=1, description="open streams per user or API key, per process"
+    )
+    event_replay_window_s: float = Field(
+        default=900.0, gt=0, le=86400, description="seconds of events kept for Last-Event-ID"
+    )
+    event_replay_max: int = Field(default=10000, ge=100, description="events replayed at once")
+    event_recheck_s: float = Field(
+        default=60.0, gt=0, description="a stream re-checks its credentials this often"
+    )
+
     # webhooks (DESIGN.md §8)
     run_worker: bool = Field(default=True, description="deliver webhooks inside serve")
     webhook_allow_private: bool = Field(
         default=False, description="allow webhook URLs on loopback, link-local, private nets"
     )
     webhook_poll_s: float = Field(default=1.0, gt=0, le=60)
-    webhook_timeout_s: float = Field(default=15.0, gt=0, le=120)
+    webhook_timeout_s: float = Field(
+        default=15.0, gt=0, le=120, description="total deadline of one delivery attempt"
+    )
+    webhook_concurrency: int = Field(
+        default=8, ge=1, le=64, description="delivery attempts in flight per worker"
+    )
+    webhook_endpoint_concurrency: int = Field(
+        default=2, ge=1, le=16, description="of which at most this many to one endpoint"
+    )
     webhook_retry_schedule_s: str | None = Field(
         default=None, description="comma-separated delays before each attempt (tests)"
     )

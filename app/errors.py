@@ -45,6 +45,14 @@ class RateLimitedError(ServiceError):
         self.retry_after_s = retry_after_s
 
 
+class UnavailableError(ServiceError):
+    """A dependency such as the database is down for now (503 with Retry-After)."""
+
+    def __init__(self, message: str, retry_after_s: int) -> None:
+        super().__init__(message)
+        self.retry_after_s = retry_after_s
+
+
 def loc_of(field: str | None) -> list[str | int]:
     """Split a dotted/indexed field name like 'a.coordinates[0][3]' into a loc list."""
     if not field:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -32,9 +33,12 @@ from app.api import events as events_api
 from app.api.limits import BodyLimitMiddleware
 from app.config import Settings, get_settings
 from app.db.engine import make_engine, make_session_factory
+from app.db.ready import RETRY_AFTER_S, DatabaseProbe
+from app.errors import UnavailableError
 from app.services import events, outbox
 from app.services.delivery import start_worker
 
+log = logging.getLogger("pitwatch")
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 
 
@@ -71,14 +75,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     outbox.configure(settings.public_url or f"http://{settings.host}:{settings.port}")
+    events.configure(settings.event_replay_window_s)
     app.state.engine = engine
     app.state.session_factory = make_session_factory(engine)
     errors.install(app)
-    app.add_middleware(
-        BodyLimitMiddleware,
-        json_limit=settings.max_json_bytes,
-        upload_limit=settings.max_upload_bytes,
-    )
+    app.add_middleware(BodyLimitMiddleware, settings=settings)
 
     api = APIRouter(prefix="/api/v1")
     for module in (
@@ -101,8 +102,19 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @api.get("/health", tags=["health"])
     def health() -> dict[str, str]:
-        """Liveness: the process answers."""
+        """Liveness: the process answers (whatever the database does)."""
         return {"status": "ok", "version": __version__}
+
+    probe = DatabaseProbe(settings.resolved_database_url(), timeout_s=3.0)
+
+    @api.get("/health/ready", tags=["health"], responses={503: {"description": "not ready"}})
+    def ready() -> dict[str, str]:
+        """Readiness: the database answers SELECT 1 within 3 s; 503 with Retry-After if not."""
+        problem = probe.problem()
+        if problem is not None:
+            log.warning("not ready: database at %s: %s", probe.where, problem)
+            raise UnavailableError("the database is not reachable", RETRY_AFTER_S)
+        return {"status": "ok", "database": "ok", "version": __version__}
 
     app.include_router(api)
     if STATIC_DIR.is_dir():

@@ -35,6 +35,15 @@ def demo_process(data: Path, port: int, *extra: str) -> subprocess.Popen[str]:
     )
 
 
+PIDS: dict[str, int] = {}  # base URL -> process id of the running `pitwatch serve`
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process and its threads (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def free_port() -> int:
     """An unused TCP port on loopback."""
     with socket.socket() as s:
@@ -89,8 +98,10 @@ def running_server(env: dict[str, str], workers: int = 1) -> Iterator[str]:
                 proc.wait()
                 log.seek(0)
                 pytest.fail(f"server did not start: {log.read()[-4000:]}")
+            PIDS[base] = proc.pid
             yield base
         finally:
+            PIDS.pop(base, None)
             proc.terminate()
             try:
                 proc.wait(timeout=20)

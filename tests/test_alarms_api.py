@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import io
+import time
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
@@ -221,9 +222,9 @@ def test_list_filters_pagination_exports_and_stats(client: TestClient) -> None:
 
 
 def test_evidence_frames_never_expire(db_url: str, tmp_path: Path) -> None:
-    """With a 60 s frame lifetime, the alarm's evidence frame outlives later frames."""
+    """With a 1 s frame lifetime, the alarm's evidence frame outlives later frames."""
     app = create_app(
-        make_settings(db_url, tmp_path, frame_ttl_s=60, alarm_inertia=1, alarm_min_dwell_s=0)
+        make_settings(db_url, tmp_path, frame_ttl_s=1, alarm_inertia=1, alarm_min_dwell_s=0)
     )
     with TestClient(app) as client:
         s = make_site(client)
@@ -237,7 +238,9 @@ def test_evidence_frames_never_expire(db_url: str, tmp_path: Path) -> None:
             ]
             == first
         )
+        time.sleep(1.5)  # frames expire by server receive time
         second = post_frame(client, s, t + timedelta(seconds=120))
+        time.sleep(1.5)
         third = post_frame(client, s, t + timedelta(seconds=240))
         status = {
             f: client.get(f"/api/v1/frames/{f}.jpg", headers=ADMIN).status_code

@@ -48,7 +48,11 @@ def _routes(client: TestClient) -> list[tuple[str, str]]:
     return out
 
 
-PUBLIC = {("POST", "/api/v1/auth/login"), ("GET", "/api/v1/health")}
+PUBLIC = {
+    ("POST", "/api/v1/auth/login"),
+    ("GET", "/api/v1/health"),
+    ("GET", "/api/v1/health/ready"),
+}
 
 
 def test_every_endpoint_needs_auth(client: TestClient) -> None:

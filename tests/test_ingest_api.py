@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from datetime import timedelta
 
 from fastapi.testclient import TestClient
@@ -165,7 +166,7 @@ def test_frames_are_stored_checked_and_expired(db_url: str, tmp_path) -> None:  
     from app.main import create_app
     from tests.conftest import make_settings
 
-    with TestClient(create_app(make_settings(db_url, tmp_path, frame_ttl_s=60))) as client:
+    with TestClient(create_app(make_settings(db_url, tmp_path, frame_ttl_s=1))) as client:
         s = make_site(client)
         t = t0()
         first = post_frame(client, s, t)
@@ -185,6 +186,7 @@ def test_frames_are_stored_checked_and_expired(db_url: str, tmp_path) -> None:  
             url, headers=ADMIN, data=form, files={"file": ("a.jpg", jpeg(640, 480), "image/jpeg")}
         )
         assert small.status_code == 422 and "640x480" in small.json()["detail"][0]["msg"]
+        time.sleep(1.5)  # frames expire by server receive time
         later = post_frame(client, s, t + timedelta(seconds=120))
         assert client.get(f"/api/v1/frames/{first}.jpg", headers=ADMIN).status_code == 404
         assert client.get(f"/api/v1/frames/{later}.jpg", headers=ADMIN).status_code == 200

@@ -90,7 +90,11 @@ def test_crud_secret_once_ssrf_and_signed_lifecycle(
         assert 350 < data["alarm"]["max_distance_outside_m"] < 420
         ids = [r["id"] for r in rec.got]
         assert len(ids) == 6 and len(set(ids)) == 3  # each message failed once, then landed
-        log = c.get(f"/api/v1/webhooks/{ep['id']}/deliveries", headers=ADMIN).json()["items"]
+        for _ in range(100):  # the worker records an attempt just after the receiver answers
+            log = c.get(f"/api/v1/webhooks/{ep['id']}/deliveries", headers=ADMIN).json()["items"]
+            if len(log) == 6:
+                break
+            time.sleep(0.05)
         assert sorted(a["status_code"] for a in log) == [204, 204, 204, 500, 500, 500]
         assert all(a["duration_ms"] >= 0 and a["worker"] for a in log)
     finally:

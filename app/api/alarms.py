@@ -7,9 +7,10 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Path, Query
 from fastapi.responses import JSONResponse, Response
-from pydantic import AwareDatetime, Field
+from pydantic import Field
 
 from app.api.deps import DB, Operator, Paging, Reader
+from app.api.params import Bound
 from app.api.schemas import In, Out
 from app.services import alarms as alarm_service
 from app.services import evidence
@@ -104,8 +105,8 @@ def alarm_filter(
     kind: Annotated[Kind | None, Query()] = None,
     mine_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
     camera_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
-    since: Annotated[AwareDatetime | None, Query(description="opened at or after")] = None,
-    until: Annotated[AwareDatetime | None, Query(description="opened before")] = None,
+    since: Annotated[Bound | None, Query(description="opened at or after")] = None,
+    until: Annotated[Bound | None, Query(description="opened before")] = None,
 ) -> alarm_service.AlarmFilter:
     """The list filters."""
     return alarm_service.AlarmFilter(status, kind, mine_id, camera_id, since, until)

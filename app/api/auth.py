@@ -20,6 +20,12 @@ from app.api.schemas import In, Out
 from app.errors import AuthError
 from app.services import auth as auth_service
 from app.services.auth import Principal
+from app.services.login_limits import (
+    LoginPolicy,
+    prune_login_limits,
+    release_login,
+    reserve_login,
+)
 
 router = APIRouter(prefix="/auth", tags=["auth"])
 
@@ -43,17 +49,22 @@ class MeOut(Out):
 
 @router.post("/login", response_model=MeOut)
 def login(body: LoginIn, request: Request, response: Response, db: DB) -> MeOut:
-    """Check the password and start a session (HttpOnly cookie plus a CSRF token)."""
+    """Check the password and start a session (HttpOnly cookie plus a CSRF token).
+
+    429 with Retry-After when this user and address, the user or the address failed too often.
+    """
     settings = get_settings(request)
     ip = client_ip(request)
-    auth_service.check_login_rate(
-        db, body.username, ip, settings.login_max_failures, settings.login_window_s
-    )
+    policy = LoginPolicy.from_settings(settings)
+    reserve_login(db, body.username, ip, policy)  # counted (and committed) before the check
     user = auth_service.authenticate(db, body.username, body.password, ip)
     if user is None:
-        db.commit()  # keep the failed attempt for rate limiting
+        db.commit()  # keep the record of the checked attempt
         raise AuthError("wrong username or password")
+    release_login(db, body.username, ip)
     token, csrf = auth_service.start_session(db, user, settings.session_ttl_s)
+    db.commit()
+    prune_login_limits(db, policy)
     db.commit()
     common = {
         "max_age": settings.session_ttl_s,

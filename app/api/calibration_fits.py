@@ -4,14 +4,15 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, File, Form, Path, UploadFile
+from fastapi import APIRouter, Depends, File, Form, Path, UploadFile
 from pydantic import Field, model_validator
 
 from app.api.calibrations import CalibrationOut, IntrinsicsIn, MountIn
-from app.api.deps import DB, Admin
-from app.api.params import DatumFields
+from app.api.deps import DB, Admin, get_settings
+from app.api.params import DatumFields, Real
 from app.api.schemas import In, Out
-from app.geo.mount_fit import FREE_CHOICES
+from app.config import Settings
+from app.geo.mount_fit import F_SCALE_PX_RANGE, FREE_CHOICES
 from app.geo.patterns import PatternSpec
 from app.geo.zhang import ZhangFlags
 from app.services import intrinsics_fit, reference_fit
@@ -44,13 +45,14 @@ def fit_intrinsics(
     camera_id: Id,
     db: DB,
     who: Admin,
-    files: Annotated[list[UploadFile], File(description="images of the pattern")],
+    settings: Annotated[Settings, Depends(get_settings)],
+    files: Annotated[list[UploadFile], File(description="JPEG or PNG images of the pattern")],
     pattern: Annotated[Pattern, Form()],
     size: Annotated[str, Form(pattern=r"^\d{1,3}x\d{1,3}$", description="e.g. 9x6")],
     spacing_mm: Annotated[float, Form(gt=0, le=10_000)],
     marker_mm: Annotated[float | None, Form(gt=0, le=10_000)] = None,
     dictionary: Annotated[str, Form(max_length=40)] = "DICT_5X5_100",
-    zoom: Annotated[float, Form(gt=0, le=1e4)] = 1.0,
+    zoom: Annotated[Real, Form(gt=0, le=1e4)] = 1.0,
     fix_aspect_ratio: Annotated[bool, Form()] = False,
     fix_principal_point: Annotated[bool, Form()] = False,
     zero_tangent_dist: Annotated[bool, Form()] = False,
@@ -67,7 +69,17 @@ def fit_intrinsics(
     spec = PatternSpec(pattern, cols, rows, spacing_mm, marker_mm, dictionary)
     flags = ZhangFlags(fix_aspect_ratio, fix_principal_point, zero_tangent_dist, fix_k3)
     out = intrinsics_fit.fit_and_store(
-        db, camera_id, uploads, spec, zoom, flags, outlier_factor, as_linear, save, who.actor
+        db,
+        camera_id,
+        uploads,
+        spec,
+        zoom,
+        flags,
+        outlier_factor,
+        as_linear,
+        save,
+        who.actor,
+        settings.max_image_pixels,
     )
     db.commit()
     return {**out, "report_url": _report_url(camera_id, out["calibration"])}
@@ -78,7 +90,7 @@ class ReferencePointIn(In):
 
     pan: float = Field(ge=-3600, le=3600)
     tilt: float = Field(ge=-360, le=360)
-    zoom: float = Field(gt=0, le=1e4)
+    zoom: Real = Field(gt=0, le=1e4)
     u: float = Field(ge=-1e5, le=1e5)
     v: float = Field(ge=-1e5, le=1e5)
     latitude: float | None = Field(default=None, ge=-90, le=90)
@@ -119,7 +131,7 @@ class ReferenceFitIn(DatumFields):
     intrinsics: IntrinsicsIn | None = None
     initial_mount: MountIn | None = None
     loss: Literal["linear", "soft_l1", "huber", "cauchy", "arctan"] = "soft_l1"
-    f_scale_px: float | None = Field(default=None, gt=0, le=1000)
+    f_scale_px: Real | None = Field(default=None, ge=F_SCALE_PX_RANGE[0], le=F_SCALE_PX_RANGE[1])
     save: bool = True
 
 

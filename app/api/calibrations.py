@@ -11,6 +11,7 @@ from fastapi.responses import Response
 from pydantic import Field, model_validator
 
 from app.api.deps import DB, Admin, Reader
+from app.api.params import Real
 from app.api.schemas import In, Out
 from app.errors import NotFoundError
 from app.services import calibration_compare
@@ -43,7 +44,7 @@ class LinearZoom(In):
 class Stop(In):
     """Intrinsics at one zoom."""
 
-    zoom: float = Field(gt=0, le=1e4)
+    zoom: Real = Field(gt=0, le=1e4)
     fx: Focal
     fy: Focal
     cx: Centre
@@ -66,7 +67,7 @@ class ZoomTable(In):
 class FovEntry(In):
     """A vendor's field of view at one zoom."""
 
-    zoom: float = Field(gt=0, le=1e4)
+    zoom: Real = Field(gt=0, le=1e4)
     hfov_deg: float = Field(gt=0.01, lt=179)
     vfov_deg: float | None = Field(default=None, gt=0.01, lt=179)
 
@@ -105,7 +106,7 @@ class CalibrationIn(In):
     intrinsics: IntrinsicsIn
     mount: MountIn = Field(default_factory=MountIn)
     refraction_k: float = Field(default=0.13, ge=-1.0, le=1.0)
-    pixel_sigma_px: float = Field(default=1.0, gt=0, le=1000)
+    pixel_sigma_px: Real = Field(default=1.0, ge=0.01, le=1000)
     calibration_sigma_deg: float = Field(default=0.05, ge=0, le=10)
 
 
@@ -160,7 +161,7 @@ def compare(
     b: Annotated[int, Query(ge=1, le=10**6, description="second version")],
     pan: Annotated[float, Query(ge=-3600, le=3600)] = 0.0,
     tilt: Annotated[float, Query(ge=-360, le=360)] = 0.0,
-    zoom: Annotated[float | None, Query(gt=0, le=1e4)] = None,
+    zoom: Annotated[Real | None, Query(gt=0, le=1e4)] = None,
 ) -> dict[str, Any]:
     """What differs between two versions and how far it moves ground points at a PTZ state."""
     calibration_compare.check_versions(a, b)

@@ -11,9 +11,10 @@ from fastapi import APIRouter, Depends, File, Form, Path, UploadFile
 from fastapi.responses import Response
 from pydantic import Field
 
-from app.api.deps import DB, Admin, Paging, Reader
+from app.api.deps import DB, Admin, Paging, Reader, get_settings
 from app.api.params import DatumTransformationOut, datum_form
 from app.api.schemas import ListOf, Out
+from app.config import Settings
 from app.errors import InvalidError
 from app.services import dems as dem_service
 
@@ -57,18 +58,30 @@ def _out(dem: Any) -> DemOut:
 def upload_dem(
     db: DB,
     who: Admin,
+    settings: Annotated[Settings, Depends(get_settings)],
     file: Annotated[UploadFile, File(description="a single-band GeoTIFF of heights")],
     datum: Annotated[dict[str, Any], Depends(datum_form)],
     name: Annotated[str, Form(min_length=1, max_length=200)],
     nodata: Annotated[float | None, Form(description="height value meaning no data")] = None,
     height_sigma_m: Annotated[float, Form(gt=0, le=1000, description="1-sigma height error")] = 5.0,
 ) -> DemOut:
-    """Store a GeoTIFF DEM; one in degrees is resampled to the UTM zone of its centre."""
+    """Store a GeoTIFF DEM; one in degrees is resampled to the UTM zone of its centre.
+
+    Only GeoTIFF is read, self-contained (no other file or URL is ever opened), and at most
+    PITWATCH_MAX_DEM_CELLS cells as its header declares."""
     if nodata is not None and not math.isfinite(nodata):
         raise InvalidError("nodata must be a finite number", ["body", "nodata"])
     data = file.file.read()
     dem = dem_service.create_dem(
-        db, name, data, file.filename, nodata, who.actor, height_sigma_m, datum
+        db,
+        name,
+        data,
+        file.filename,
+        nodata,
+        who.actor,
+        height_sigma_m,
+        datum,
+        settings.max_dem_cells,
     )
     db.commit()
     return _out(dem)

@@ -45,12 +45,39 @@ DB = Annotated[Session, Depends(get_db)]
 
 
 def client_ip(request: Request) -> str:
-    """The peer address (a reverse proxy should be configured to pass the real one)."""
+    """The peer address (X-Forwarded-For counts only from PITWATCH_TRUSTED_PROXIES)."""
     return request.client.host if request.client else "unknown"
 
 
 def get_principal(request: Request, db: DB) -> Principal:
     """Authenticate by bearer key or session cookie; cookie writes need the CSRF header."""
+    return authenticate(request, db)
+
+
+def principal_now(request: Request, scope: str) -> Principal:
+    """Authenticate in a unit of work of its own, closed before returning.
+
+    For long-lived responses (event streams): the request-scoped session of `get_principal`
+    would hold a pooled connection for the life of the response.
+    """
+    db: Session = request.app.state.session_factory()
+    try:
+        principal = check_scope(authenticate(request, db), scope)
+        db.commit()
+        return principal
+    finally:
+        db.close()
+
+
+def check_scope(principal: Principal, scope: str) -> Principal:
+    """The principal, if it holds `scope`; else a 403 that says what it has."""
+    if not principal.has(scope):
+        raise ForbiddenError(f"this needs the '{scope}' scope; you have {sorted(principal.scopes)}")
+    return principal
+
+
+def authenticate(request: Request, db: Session) -> Principal:
+    """The caller of a request, looked up in `db`."""
     settings = get_settings(request)
     auth = request.headers.get("authorization")
     if auth:
@@ -75,11 +102,7 @@ def require(scope: str) -> Callable[..., Principal]:
     """A dependency that authenticates and demands one scope."""
 
     def check(principal: Annotated[Principal, Depends(get_principal)]) -> Principal:
-        if not principal.has(scope):
-            raise ForbiddenError(
-                f"this needs the '{scope}' scope; you have {sorted(principal.scopes)}"
-            )
-        return principal
+        return check_scope(principal, scope)
 
     check.__name__ = f"require_{scope}"
     return check

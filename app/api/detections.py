@@ -2,24 +2,30 @@
 
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, File, Form, Header, Path, Query, UploadFile
 from fastapi.responses import JSONResponse, Response
-from pydantic import AwareDatetime, Field
+from pydantic import Field
 from sqlalchemy.exc import IntegrityError, OperationalError
 
 from app.api.alarms import DetectionOut
 from app.api.deps import DB, Ingestor, Paging, Reader, get_settings
+from app.api.params import Bound, Instant, Real
 from app.api.schemas import In
 from app.api.spatial import Ptz
 from app.config import Settings
-from app.errors import InvalidError
 from app.services import frames as frame_service
 from app.services.alarm_rules import Rules
 from app.services.cameras import get_camera
-from app.services.ingest import IngestConfig, body_hash, ingest, list_detections, replay
+from app.services.ingest import (
+    IngestConfig,
+    body_hash,
+    idempotency_scope,
+    ingest,
+    list_detections,
+    replay,
+)
 
 router = APIRouter(tags=["ingest"])
 Id = Annotated[int, Path(ge=1, le=2**31 - 1)]
@@ -41,7 +47,7 @@ class BatchIn(In):
     """Objects seen by one camera at one PTZ state and capture time."""
 
     camera_id: int = Field(ge=1, le=2**31 - 1)
-    captured_at: AwareDatetime
+    captured_at: Instant
     ptz: Ptz
     frame_id: str | None = Field(default=None, pattern=r"^[0-9a-f]{32}$")
     objects: list[ObjectIn] = Field(min_length=1, max_length=500)
@@ -74,13 +80,14 @@ def post_detections(
     """Locate, classify, track and store a batch (all or nothing)."""
     data = body.model_dump(by_alias=True)
     sha = body_hash(data) if idempotency_key is not None else ""
+    scope = idempotency_scope(who)
     for attempt in range(RETRIES):
         if idempotency_key is not None:
-            first = replay(db, who.actor, idempotency_key, sha)
+            first = replay(db, scope, idempotency_key, sha)
             if first is not None:
                 return JSONResponse(first, status_code=201)
         try:
-            out = ingest(db, who.actor, data, idempotency_key, cfg)
+            out = ingest(db, scope, data, idempotency_key, cfg)
             db.commit()
             return JSONResponse(out, status_code=201)  # plain JSON types: no re-encoding
         except (IntegrityError, OperationalError) as exc:
@@ -110,7 +117,7 @@ def get_detections(
     page: Paging,
     camera_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
     relation: Annotated[str | None, Query(max_length=24)] = None,
-    since: Annotated[AwareDatetime | None, Query(description="captured at or after")] = None,
+    since: Annotated[Bound | None, Query(description="captured at or after")] = None,
 ) -> dict[str, Any]:
     """Stored detections, newest first (for the map's recent positions)."""
     rows, nxt = list_detections(db, camera_id, relation, since, page.cursor, page.limit)
@@ -127,14 +134,12 @@ def post_frame(
     _: Ingestor,
     settings: Annotated[Settings, Depends(get_settings)],
     file: Annotated[UploadFile, File(description="the JPEG frame")],
-    captured_at: Annotated[datetime, Form()],
+    captured_at: Annotated[Instant, Form()],
     pan: Annotated[float, Form(ge=-3600, le=3600)],
     tilt: Annotated[float, Form(ge=-360, le=360)],
-    zoom: Annotated[float, Form(gt=0, le=1e4)],
+    zoom: Annotated[Real, Form(gt=0, le=1e4)],
 ) -> dict[str, Any]:
     """Store a frame with its PTZ state; returns its id."""
-    if captured_at.tzinfo is None:
-        raise InvalidError("captured_at needs a time zone", ["body", "captured_at"])
     cam = get_camera(db, camera_id)
     f = frame_service.store_frame(
         db,
@@ -143,6 +148,8 @@ def post_frame(
         {"pan": pan, "tilt": tilt, "zoom": zoom},
         captured_at,
         settings.frame_ttl_s,
+        settings.max_future_s,
+        settings.max_image_pixels,
     )
     db.commit()
     return {"frame_id": f.id, "camera_id": camera_id, "width": f.width, "height": f.height}
@@ -163,10 +170,12 @@ def _frame_meta(f: Any) -> dict[str, Any]:
 
 
 @router.get("/cameras/{camera_id}/frames/latest")
-def latest_frame(camera_id: Id, db: DB, _: Reader) -> dict[str, Any]:
+def latest_frame(
+    camera_id: Id, db: DB, _: Reader, settings: Annotated[Settings, Depends(get_settings)]
+) -> dict[str, Any]:
     """The newest frame of a camera (metadata; the JPEG is at `url`)."""
     get_camera(db, camera_id)
-    return _frame_meta(frame_service.latest_frame(db, camera_id))
+    return _frame_meta(frame_service.latest_frame(db, camera_id, settings.max_future_s))
 
 
 @router.get("/frames/{frame_id}.jpg", response_class=Response)

@@ -9,6 +9,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
+from app.db.ready import OUTAGE_ERRORS, RETRY_AFTER_S, first_line
 from app.errors import (
     AuthError,
     ConflictError,
@@ -17,9 +18,11 @@ from app.errors import (
     NotFoundError,
     RateLimitedError,
     ServiceError,
+    UnavailableError,
 )
 
 log = logging.getLogger("pitwatch")
+DB_DOWN = "the database is not reachable; try again shortly"
 _STATUS: list[tuple[type[ServiceError], int]] = [
     (NotFoundError, 404),
     (ConflictError, 409),
@@ -27,6 +30,7 @@ _STATUS: list[tuple[type[ServiceError], int]] = [
     (AuthError, 401),
     (ForbiddenError, 403),
     (RateLimitedError, 429),
+    (UnavailableError, 503),
 ]
 
 
@@ -61,9 +65,17 @@ def install(app: FastAPI) -> None:
             body = exc.message
         if isinstance(exc, AuthError):
             headers["WWW-Authenticate"] = "Bearer"
-        if isinstance(exc, RateLimitedError):
+        if isinstance(exc, RateLimitedError | UnavailableError):
             headers["Retry-After"] = str(exc.retry_after_s)
         return JSONResponse({"detail": body}, status_code=status, headers=headers)
+
+    async def _outage(request: Request, exc: Exception) -> JSONResponse:
+        where = f"{request.method} {request.url.path}"
+        log.warning("database unavailable on %s: %s", where, first_line(exc))
+        return await _service(request, UnavailableError(DB_DOWN, RETRY_AFTER_S))
+
+    for outage in OUTAGE_ERRORS:  # unreachable, restarting or overloaded database: 503
+        app.add_exception_handler(outage, _outage)
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception) -> JSONResponse:

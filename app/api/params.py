@@ -2,13 +2,59 @@
 
 from __future__ import annotations
 
+import sys
+from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
 from fastapi import Form
-from pydantic import Field
+from pydantic import AfterValidator, AwareDatetime, Field
 
 from app.api.schemas import In, Out
 from app.errors import InvalidError
+
+INSTANT_MIN = datetime(1970, 1, 1, tzinfo=UTC)
+INSTANT_MAX = datetime(2200, 1, 1, tzinfo=UTC)
+
+
+BOUND_MIN = datetime(1900, 1, 1, tzinfo=UTC)
+BOUND_MAX = datetime(9000, 1, 1, tzinfo=UTC)
+
+
+def _within(value: datetime, lo: datetime, hi: datetime) -> datetime:
+    """Refuse an instant outside lo..hi UTC (year 1 or 9999 overflow in arithmetic)."""
+    try:
+        utc = value.astimezone(UTC)
+    except OverflowError:
+        utc = None
+    if utc is None or not lo <= utc < hi:
+        raise ValueError(f"must lie between {lo:%Y-%m-%d} and {hi:%Y-%m-%d} UTC")
+    return value
+
+
+def _sane_instant(value: datetime) -> datetime:
+    """Refuse a time something happened outside 1970..2200 UTC."""
+    return _within(value, INSTANT_MIN, INSTANT_MAX)
+
+
+def _sane_bound(value: datetime) -> datetime:
+    """Refuse a filter bound outside 1900..9000 UTC (a future `since` is a valid, empty
+    filter; years 1 and 9999 overflow)."""
+    return _within(value, BOUND_MIN, BOUND_MAX)
+
+
+def _normal_float(value: float) -> float:
+    """Refuse a subnormal float (0 < |x| < 2.2e-308): no measurement is that small."""
+    if value != 0 and abs(value) < sys.float_info.min:
+        raise ValueError(f"{value!r} is subnormal (nonzero but under 2.2e-308 in magnitude)")
+    return value
+
+
+# an instant with a time zone, within 1970..2200 UTC: every time a client sends
+Instant = Annotated[AwareDatetime, AfterValidator(_sane_instant)]
+# a time bound of a list filter (`since`, `until`), within 1900..9000 UTC
+Bound = Annotated[AwareDatetime, AfterValidator(_sane_bound)]
+# a finite float that is not subnormal (bounds per field with Field(ge=..., le=...))
+Real = Annotated[float, Field(allow_inf_nan=False), AfterValidator(_normal_float)]
 
 
 class DatumFields(In):

@@ -8,6 +8,7 @@ from fastapi import APIRouter, Path, Query
 from pydantic import Field
 
 from app.api.deps import DB, Reader
+from app.api.params import Real
 from app.api.schemas import In
 from app.services import spatial
 
@@ -21,7 +22,7 @@ class Ptz(In):
 
     pan: float = Field(ge=-3600, le=3600)
     tilt: float = Field(ge=-360, le=360)
-    zoom: float = Field(gt=0, le=1e4)
+    zoom: Real = Field(gt=0, le=1e4)
 
 
 class LocateIn(In):
@@ -44,7 +45,7 @@ class ProjectIn(In):
 
 PanQ = Annotated[float, Query(ge=-3600, le=3600)]
 TiltQ = Annotated[float, Query(ge=-360, le=360)]
-ZoomQ = Annotated[float, Query(gt=0, le=1e4)]
+ZoomQ = Annotated[Real, Query(gt=0, le=1e4)]
 
 
 @router.post("/locate")

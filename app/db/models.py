@@ -65,6 +65,17 @@ class LoginAttempt(Base):
     success: Mapped[bool] = mapped_column(default=False)
 
 
+class LoginLimit(Base):
+    """Failed sign-ins of one key ("u:" user, "a:" address or "p:" pair) in its window."""
+
+    __tablename__ = "login_limits"
+
+    key: Mapped[str] = mapped_column(String(160), primary_key=True)
+    failures: Mapped[int] = mapped_column(default=0)
+    window_start: Mapped[datetime] = mapped_column(UTCDateTime(), index=True)
+    next_at: Mapped[datetime] = mapped_column(UTCDateTime())
+
+
 class ApiKey(Base):
     """A key for programs; the key itself is shown once and only its hash is kept."""
 
@@ -248,5 +259,6 @@ class CameraCalibration(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
 
 
+from app.db import event_models as _event_models  # noqa: E402,F401
 from app.db import ingest_models as _ingest_models  # noqa: E402,F401  (registers the tables)
 from app.db import webhook_models as _webhook_models  # noqa: E402,F401

@@ -6,7 +6,7 @@ from functools import lru_cache
 
 import numpy as np
 from pyproj import CRS, Transformer
-from pyproj.exceptions import CRSError
+from pyproj.exceptions import CRSError, ProjError
 
 from app.geo.errors import GeoError
 
@@ -27,7 +27,21 @@ def parse_crs(text: str, field: str = "crs") -> CRS:
         raise GeoError(f"unknown CRS {text[:80]!r}: {str(exc)[:160]}", field) from exc
     if not (crs.is_geographic or crs.is_projected):
         raise GeoError(f"CRS {crs.name!r} is neither geographic nor projected", field)
+    check_on_earth(crs, field)
     return crs
+
+
+def check_on_earth(crs: CRS, field: str = "crs") -> None:
+    """GeoError unless PROJ can relate the CRS to WGS 84 (a Moon or Mars CRS it cannot)."""
+    try:
+        transformer(crs, WGS84)
+    except ProjError as exc:
+        why = str(exc).split("proj_create_operations: ")[-1].split(". You may")[0]
+        raise GeoError(
+            f"CRS {crs.name!r} cannot be related to WGS 84 (is it a CRS of the Earth?): "
+            f"{why[:200]}",
+            field,
+        ) from exc
 
 
 def crs_label(crs: CRS) -> str:

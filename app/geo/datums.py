@@ -36,6 +36,7 @@ from pyproj.enums import TransformDirection
 from pyproj.exceptions import CRSError, ProjError
 from pyproj.transformer import TransformerGroup
 
+from app.geo.crs import check_on_earth
 from app.geo.errors import GeoError
 
 WGS84_GEOGRAPHIC = CRS.from_epsg(4326)
@@ -508,6 +509,7 @@ def link_for(
     (xs, ys) are the data's coordinates (easting first) and choose among the regional
     transformations PROJ knows; without them PROJ's global choice is used.
     """
+    check_on_earth(crs, field)
     xa = np.asarray(xs, float).ravel()
     ya = np.asarray(ys, float).ravel()
     ok = np.isfinite(xa) & np.isfinite(ya)

@@ -12,13 +12,14 @@ from pyproj import CRS
 from pyproj.crs import ProjectedCRS
 from pyproj.crs.coordinate_operation import UTMConversion
 from rasterio.enums import ColorInterp, Resampling
-from rasterio.errors import RasterioIOError
+from rasterio.errors import RasterioError
 from rasterio.io import MemoryFile
 from rasterio.warp import calculate_default_transform, reproject
 
 from app.geo.crs import is_metric_projected, utm_crs_for
 from app.geo.datums import DEFAULT_MAX_ERROR_M, DatumLink, SiteTransformation, link_for
 from app.geo.errors import GeoError
+from app.geo.rasters import open_geotiff
 
 
 def outline(transform: Affine, shape: tuple[int, int], n: int = 16) -> tuple[Any, Any]:
@@ -107,10 +108,12 @@ class PreparedDem:
     resampled: bool
 
 
-def _read_single_band(data: bytes, nodata_override: float | None) -> tuple[np.ndarray, Affine, CRS]:
-    """Open a GeoTIFF from bytes, check it is a one-band height raster."""
+def _read_single_band(
+    data: bytes, nodata_override: float | None, max_cells: int | None
+) -> tuple[np.ndarray, Affine, CRS]:
+    """Open an uploaded GeoTIFF (safely, size checked first), check it is one band of heights."""
     try:
-        with MemoryFile(data) as mem, mem.open() as src:
+        with open_geotiff(data, "file", max_cells) as src:
             if src.count != 1:
                 raise GeoError(
                     f"raster has {src.count} bands; a DEM has exactly one band of heights "
@@ -130,19 +133,21 @@ def _read_single_band(data: bytes, nodata_override: float | None) -> tuple[np.nd
             t = src.transform
             if t.b != 0 or t.d != 0 or t.e >= 0:
                 raise GeoError("raster is rotated or not north-up", "file")
-            band = src.read(1, masked=False).astype(np.float64)
+            raw = src.read(1, masked=False)
             nodata = nodata_override if nodata_override is not None else src.nodata
-            mask = ~np.isfinite(band)
-            if nodata is not None and np.isfinite(nodata):
-                mask |= band == nodata
-            band[mask] = np.nan
-            return band.astype(np.float32), t, crs
-    except RasterioIOError as exc:
+    except RasterioError as exc:
         raise GeoError(f"file is not a raster GDAL can read: {str(exc)[:120]}", "file") from exc
+    mask = ~np.isfinite(raw)
+    if nodata is not None and np.isfinite(nodata):
+        mask |= raw == np.float64(nodata)  # compared in float64 (buffered, no copy)
+    band = raw.astype(np.float32)  # no float64 copy: a 100 M cell grid stays within budget
+    del raw
+    band[mask] = np.nan
+    return band, t, crs
 
 
 def _to_metric(
-    band: np.ndarray, t: Affine, crs: CRS, link: DatumLink
+    band: np.ndarray, t: Affine, crs: CRS, link: DatumLink, max_cells: int | None = None
 ) -> tuple[np.ndarray, Affine, CRS, bool]:
     """Resample a grid in degrees (or non-metre units) to the UTM zone of its centre, on
     the grid's own datum (a pure projection: no datum shift happens in the resampling)."""
@@ -168,6 +173,12 @@ def _to_metric(
             geodetic_crs=geo,
         )
     dst_t, dw, dh = calculate_default_transform(crs, dst_crs, cols, rows, left, bottom, right, top)
+    if max_cells is not None and dw * dh > max_cells:
+        raise GeoError(
+            f"resampled to metres the DEM would be {dw}x{dh} = {dw * dh:,} cells, over the "
+            f"limit of {max_cells:,}",
+            "file",
+        )
     out = np.full((dh, dw), np.nan, dtype=np.float32)
     reproject(
         band,
@@ -209,9 +220,9 @@ def grid_to_geotiff(grid: DemGrid) -> bytes:
 
 def grid_from_geotiff(blob: bytes, link: dict[str, Any] | None = None) -> DemGrid:
     """Decode a stored DEM blob with its stored datum link (a record from `DatumLink`)."""
-    with MemoryFile(blob) as mem, mem.open() as src:
+    with open_geotiff(blob, "data") as src:
         crs = CRS.from_wkt(src.crs.to_wkt())
-        heights = src.read(1).astype(np.float32)
+        heights = np.asarray(src.read(1), dtype=np.float32)
         stored = DatumLink.from_record(crs, link) if link else None
         if stored is not None:
             stored.forward()  # a record PROJ can no longer build is a GeoError here, not later
@@ -223,19 +234,21 @@ def prepare_dem(
     nodata_override: float | None = None,
     site: SiteTransformation | None = None,
     max_error_m: float = DEFAULT_MAX_ERROR_M,
+    max_cells: int | None = None,
 ) -> PreparedDem:
     """Read an uploaded GeoTIFF, tie its datum to WGS84, normalise no-data, make it metric.
 
     The datum link is chosen (or refused) on the source CRS and the data's extent; a
     resampled grid keeps the same transformation, on a UTM projection of the same datum.
+    `max_cells` caps the declared size of the upload and of its resampled grid.
     """
     if not data:
         raise GeoError("file is empty", "file")
-    band, t, crs = _read_single_band(data, nodata_override)
+    band, t, crs = _read_single_band(data, nodata_override, max_cells)
     src_label = crs.to_wkt()
     xs, ys = outline(t, band.shape)
     link = link_for(crs, xs, ys, site, max_error_m, field="file")
-    band, t, metric, resampled = _to_metric(band, t, crs, link)
+    band, t, metric, resampled = _to_metric(band, t, crs, link, max_cells)
     if resampled and link.method != "none":
         # the same transformation, reached through the pure UTM -> source re-projection
         link = link.through(metric, crs.source_crs if crs.is_bound and crs.source_crs else crs)

@@ -74,6 +74,8 @@ _ROTATION_ONLY = {"azimuth_offset", "tilt_offset"}
 GROUND_PENALTY_PX_PER_M = 100.0  # the soft floor's weight (see the module docstring)
 GROUND_CLEARANCE_M = 1.0  # the floor: this far above the DEM under the fitted position
 GROUND_SMOOTHING_M = 0.1  # the floor's softplus width
+# the robust loss's scale in pixels: below a hundredth the loss overflows to inf
+F_SCALE_PX_RANGE = (0.01, 1000.0)
 
 
 @dataclass(frozen=True)
@@ -555,6 +557,9 @@ def fit(
     With `f_scale_px` None the robust loss's scale is 3 × the residuals' robust sigma
     (1.4826 · MAD of a plain least-squares fit), never below 3 × `pixel_sigma_px`.
     """
+    lo, hi = F_SCALE_PX_RANGE
+    if f_scale_px is not None and not lo <= f_scale_px <= hi:
+        raise GeoError(f"f_scale_px must lie between {lo:g} and {hi:g} px", "f_scale_px")
     gnd = _ground_enu(p, pts)
     _validate(p, pts, gnd)
     mask = p.mask()
@@ -565,7 +570,8 @@ def fit(
     if f_scale_px is None:
         th_lin, _ = _solve(p, pts, th0, "linear", 1.0)
         r_lin = _residuals(p, th_lin, pts, gnd)
-        f_scale_px = 3.0 * max(1.4826 * float(np.median(np.abs(r_lin))), pixel_sigma_px)
+        robust = max(1.4826 * float(np.median(np.abs(r_lin))), pixel_sigma_px)
+        f_scale_px = max(3.0 * robust, lo)
         th0 = th_lin
     th, res = _solve(p, pts, th0, loss, f_scale_px)
     th[0] = (th[0] + 180.0) % 360.0 - 180.0

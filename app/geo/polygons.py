@@ -10,6 +10,7 @@ import shapely
 from pyproj import CRS, Geod
 from shapely.geometry import MultiPolygon, Polygon, mapping
 
+from app.geo import antimeridian
 from app.geo.crs import crs_label, normalize_gk_eastings
 from app.geo.datums import (
     DEFAULT_MAX_ERROR_M,
@@ -84,7 +85,8 @@ def area_to_wgs84(
     outside its shell is a GeoError naming the place. `close_rings` closes rings given as
     corner lists (CSV import), which is the format, not a repair. Positions outside the
     CRS's area of use are refused, and when swapping x and y would put them inside, the
-    message says the axes look swapped.
+    message says the axes look swapped. A polygon crossing ±180° longitude is cut there
+    into a MultiPolygon (`app.geo.antimeridian`).
     """
     if not isinstance(geojson, dict):
         raise GeoError("must be a GeoJSON object", field)
@@ -102,6 +104,15 @@ def area_to_wgs84(
     else:
         raise GeoError(f"type must be Polygon or MultiPolygon, not {kind!r}", f"{field}.type")
 
+    def where(pi: int, ri: int) -> str:
+        return (
+            f"{field}.coordinates[{pi}][{ri}]"
+            if kind == "MultiPolygon"
+            else f"{field}.coordinates[{ri}]"
+        )
+
+    if crs.is_geographic:
+        polys = antimeridian.unwrap(polys, where)
     src_geom = _build(polys)
     reason = shapely.is_valid_reason(src_geom)
     if reason != "Valid Geometry":
@@ -141,7 +152,11 @@ def area_to_wgs84(
     _check_area_of_use(crs, allx, ally, field)
     link = link_for(crs, allx, ally, site, max_error_m, field="crs")
     out = [[np.column_stack(link.to_wgs84(r[:, 0], r[:, 1])) for r in rings] for rings in polys]
+    out = antimeridian.unwrap(out, where)
     geom = _build(out)
+    if antimeridian.crosses(out):
+        parts = antimeridian.cut(out)
+        geom = parts[0] if len(parts) == 1 else MultiPolygon(parts)
     if not geom.is_valid:
         raise GeoError(
             f"polygon becomes invalid in WGS84: {_describe(shapely.is_valid_reason(geom))}", field

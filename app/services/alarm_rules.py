@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any
 
-from sqlalchemy import select, update
+from sqlalchemy import and_, select, update
 from sqlalchemy.orm import Session
 
 from app.db import audit
@@ -63,26 +63,30 @@ def resolve_tracks(
     wants: list[Want],
     t: datetime,
     rules: Rules,
+    episodes: dict[int, list[Alarm]] | None = None,
 ) -> list[Track | None]:
     """The track of each detection of a batch (two queries; new tracks flushed at once).
 
     A client id names its (camera, id) track. Otherwise a located detection joins the
     nearest server track of its class seen within the gates and not already taken by
-    another detection of the batch; an unlocated one without an id gets no track."""
+    another detection of the batch; an unlocated one without an id gets no track.
+    `episodes`, when given, receives the open alarms of the named and new tracks (read
+    with the named tracks in the same query), for `RuleState`."""
     ids = sorted({w.client_id for w in wants if w.client_id is not None})
-    named = {
-        tr.client_track_id: tr
-        for tr in (
-            session.scalars(
-                select(Track)
-                .where(Track.camera_id == camera_id, Track.client_track_id.in_(ids))
-                .order_by(Track.id)  # one lock order for every process
-                .with_for_update()
-            )
-            if ids
-            else []
+    named: dict[str | None, Track] = {}
+    if ids:
+        rows = session.execute(
+            select(Track, Alarm)
+            .outerjoin(Alarm, and_(Alarm.track_id == Track.id, Alarm.ended_at.is_(None)))
+            .where(Track.camera_id == camera_id, Track.client_track_id.in_(ids))
+            .order_by(Track.id, Alarm.id)  # one lock order for every process
+            .with_for_update(of=Track)
         )
-    }
+        for tr, alarm in rows:
+            named[tr.client_track_id] = tr
+            found = episodes.setdefault(tr.id, []) if episodes is not None else []
+            if alarm is not None:
+                found.append(alarm)
     pool: list[Track] = []
     if site is not None and any(w.client_id is None and w.lonlat for w in wants):
         pool = list(
@@ -113,7 +117,11 @@ def resolve_tracks(
             best = _new_track(session, camera_id, w.cls, None, t)
         taken.add(id(best))
         out.append(best)
+    fresh = [tr for tr in out if tr is not None and tr.id is None]
     session.flush()
+    if episodes is not None:
+        for tr in fresh:
+            episodes[tr.id] = []  # a new track has no alarm yet
     return out
 
 
@@ -156,14 +164,24 @@ def _new_track(
 class RuleState:
     """What the rules need across one batch: open episodes of its tracks, mine settings."""
 
-    def __init__(self, session: Session, tracks: list[Track | None], rules: Rules) -> None:
+    def __init__(
+        self,
+        session: Session,
+        tracks: list[Track | None],
+        rules: Rules,
+        mine_rules: dict[int, tuple[int | None, float | None]] | None = None,
+        known: dict[int, list[Alarm]] | None = None,
+    ) -> None:
         self.session = session
         self.rules = rules
+        self.mine_rules = mine_rules  # each mine's own (inertia, dwell), when known
         ids = sorted({tr.id for tr in tracks if tr is not None})
-        self.episodes: dict[int, list[Alarm]] = {i: [] for i in ids}
-        if ids:
+        known = known or {}
+        self.episodes: dict[int, list[Alarm]] = {i: list(known.get(i, [])) for i in ids}
+        rest = [i for i in ids if i not in known]  # tracks whose open alarms are not read
+        if rest:
             for a in session.scalars(
-                select(Alarm).where(Alarm.track_id.in_(ids), Alarm.ended_at.is_(None))
+                select(Alarm).where(Alarm.track_id.in_(rest), Alarm.ended_at.is_(None))
             ):
                 self.episodes[a.track_id].append(a)
         self._mines: dict[int, tuple[int, float]] = {}
@@ -173,13 +191,14 @@ class RuleState:
         if mine_id is None:
             return self.rules.inertia, self.rules.min_dwell_s
         if mine_id not in self._mines:
-            m = self.session.get(Mine, mine_id)
-            inertia = m.alarm_inertia if m and m.alarm_inertia is not None else self.rules.inertia
-            dwell = (
-                m.alarm_min_dwell_s
-                if m and m.alarm_min_dwell_s is not None
-                else self.rules.min_dwell_s
-            )
+            if self.mine_rules is not None and mine_id in self.mine_rules:
+                own_inertia, own_dwell = self.mine_rules[mine_id]
+            else:
+                m = self.session.get(Mine, mine_id)
+                own_inertia = m.alarm_inertia if m else None
+                own_dwell = m.alarm_min_dwell_s if m else None
+            inertia = own_inertia if own_inertia is not None else self.rules.inertia
+            dwell = own_dwell if own_dwell is not None else self.rules.min_dwell_s
             self._mines[mine_id] = (inertia, dwell)
         return self._mines[mine_id]
 

@@ -20,6 +20,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from app.db.models import Camera, Mine, RestrictedZone
+from app.geo.antimeridian import joined_rings
 from app.geo.pnpoly import Rings
 from app.geo.relations import Area
 from app.geo.spatial import Site
@@ -45,9 +46,17 @@ class _Table:
     tree: shapely.STRtree
 
 
-def _table(session: Session, model: type, geom_attr: str, cols: tuple[str, ...]) -> _Table:
-    """Every area of a table (cached until its row count or newest update changes)."""
-    gen = tuple(session.execute(select(func.count(model.id), func.max(model.updated_at))).one())
+def _table(
+    session: Session,
+    model: type,
+    geom_attr: str,
+    cols: tuple[str, ...],
+    gen: tuple[Any, ...] | None = None,
+) -> _Table:
+    """Every area of a table (cached until its row count or newest update changes; `gen`
+    is that pair when the caller has just read it)."""
+    if gen is None:
+        gen = tuple(session.execute(select(func.count(model.id), func.max(model.updated_at))).one())
     key = model.__tablename__
     with _lock:
         hit = _tables.get(key)
@@ -86,7 +95,7 @@ def _prepare(site: Site, key: tuple[Any, ...], gj: dict[str, Any], **kw: Any) ->
             return _prepared[key]
     rings = rings_of(gj)
     local = []
-    for r in rings:
+    for r in joined_rings(gj):  # parts cut at ±180° joined: the cut is no boundary
         e, n = site.frame.lonlat_to_enu(r[:, 0], r[:, 1])
         local.append(np.column_stack([e, n]))
     area = Area(lonlat=Rings.of(rings), local=Rings.of(local), **kw)
@@ -98,16 +107,33 @@ def _prepare(site: Site, key: tuple[Any, ...], gj: dict[str, Any], **kw: Any) ->
 
 
 _MINE_COLS = ("valid_from", "valid_to", "warning_band_m", "cross_border_radius_m")
+_RULE_COLS = ("alarm_inertia", "alarm_min_dwell_s")
+
+
+def mine_rules(
+    session: Session, gen: tuple[Any, ...] | None = None
+) -> dict[int, tuple[int | None, float | None]]:
+    """Each mine's own (alarm_inertia, alarm_min_dwell_s), from the cached mine table."""
+    rows = _table(session, Mine, "licensed_area", _MINE_COLS + _RULE_COLS, gen).rows
+    return {i: (r["alarm_inertia"], r["alarm_min_dwell_s"]) for i, r in rows.items()}
 
 
 def areas_near(
-    session: Session, site: Site, cam: Camera, lon: np.ndarray, lat: np.ndarray
+    session: Session,
+    site: Site,
+    cam: Camera,
+    lon: np.ndarray,
+    lat: np.ndarray,
+    gens: tuple[tuple[Any, ...], tuple[Any, ...]] | None = None,
 ) -> tuple[list[Area], list[Area]]:
-    """(licences, zones) that can matter for these located points."""
+    """(licences, zones) that can matter for these located points; `gens` are the mine
+    and zone tables' generations when the caller has just read them."""
     pad = max([m.cross_border_radius_m for m in cam.mines] + [500.0]) + 100.0
     frame_key = (site.frame.lat, site.frame.lon)
     monitored = {m.id for m in cam.mines}
-    mines = _table(session, Mine, "licensed_area", _MINE_COLS)
+    mines = _table(
+        session, Mine, "licensed_area", _MINE_COLS + _RULE_COLS, gens[0] if gens else None
+    )
     licences = []
     for i in _near(mines, lon, lat, pad):
         m = mines.rows[i]
@@ -121,7 +147,7 @@ def areas_near(
                 **{c: m[c] for c in _MINE_COLS},
             )
         )
-    zones = _table(session, RestrictedZone, "area", ())
+    zones = _table(session, RestrictedZone, "area", (), gens[1] if gens else None)
     return licences, [
         _prepare(
             site, (*frame_key, "zone", i, zones.rows[i]["updated_at"]), zones.rows[i]["area"], id=i

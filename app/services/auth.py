@@ -1,4 +1,4 @@
-"""Users, password sign-in with rate limiting, sessions and scoped API keys."""
+"""Users, password sign-in (limits in login_limits), sessions and scoped API keys."""
 
 from __future__ import annotations
 
@@ -10,14 +10,14 @@ from datetime import timedelta
 
 from argon2 import PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError
-from sqlalchemy import delete, func, select
+from sqlalchemy import delete, select
 from sqlalchemy.orm import Session
 
 from app.db import audit
 from app.db.base import utcnow
 from app.db.models import ApiKey, AuditEntry, LoginAttempt, User, UserSession
 from app.db.pagination import paginate
-from app.errors import AuthError, ConflictError, InvalidError, NotFoundError, RateLimitedError
+from app.errors import AuthError, ConflictError, InvalidError, NotFoundError
 
 SCOPES = ("ingest", "read", "operate", "admin")
 ROLE_SCOPES: dict[str, frozenset[str]] = {
@@ -50,6 +50,15 @@ class Principal:
     def actor(self) -> str:
         """The name written to the audit log."""
         return f"{self.kind}:{self.name}"
+
+    @property
+    def identity(self) -> str:
+        """A unique id of the caller (names need not be unique): key:7, user:3, bootstrap."""
+        if self.key_id is not None:
+            return f"key:{self.key_id}"
+        if self.user_id is not None:
+            return f"user:{self.user_id}"
+        return self.kind
 
 
 def sha256_hex(text: str) -> str:
@@ -108,24 +117,6 @@ def update_user(
         session.execute(delete(UserSession).where(UserSession.user_id == user.id))
     audit.record(session, actor, "user.update", "user", user.id, changes)
     return user
-
-
-def check_login_rate(
-    session: Session, username: str, ip: str, max_failures: int, window_s: int
-) -> None:
-    """RateLimitedError when a username or address has failed too often lately."""
-    since = utcnow() - timedelta(seconds=window_s)
-    fails = LoginAttempt.success.is_(False) & (LoginAttempt.at >= since)
-    by_user = session.scalar(select(func.count()).where(fails, LoginAttempt.username == username))
-    by_ip = session.scalar(select(func.count()).where(fails, LoginAttempt.client_ip == ip))
-    if (by_user or 0) >= max_failures or (by_ip or 0) >= 4 * max_failures:
-        oldest = session.scalar(
-            select(func.min(LoginAttempt.at)).where(
-                fails, (LoginAttempt.username == username) | (LoginAttempt.client_ip == ip)
-            )
-        )
-        wait = window_s if oldest is None else int((oldest - since).total_seconds()) + 1
-        raise RateLimitedError("too many failed sign-ins; try again later", max(wait, 1))
 
 
 def authenticate(session: Session, username: str, password: str, ip: str) -> User | None:

@@ -32,13 +32,15 @@ def create_dem(
     actor: str,
     height_sigma_m: float = 5.0,
     datum: dict[str, object] | None = None,
+    max_cells: int | None = None,
 ) -> Dem:
-    """Store an uploaded GeoTIFF as a metric DEM with its datum transformation to WGS84."""
+    """Store an uploaded GeoTIFF as a metric DEM with its datum transformation to WGS84
+    (refused past `max_cells` cells before its pixels are read)."""
     if not name.strip():
         raise InvalidError("name must not be empty", ["body", "name"])
     site = site_from_request(session, datum or {})
     try:
-        prep = prepare_dem(data, nodata, site, max_error_m())
+        prep = prepare_dem(data, nodata, site, max_error_m(), max_cells)
     except GeoError as exc:
         raise InvalidError(exc.message, ["body", exc.field or "file"]) from exc
     facts = describe(prep.grid)

@@ -1,14 +1,25 @@
-"""Detections as plain rows while a batch is evaluated, inserted in one statement."""
+"""Detections as plain rows while a batch is evaluated, inserted in one statement.
+
+On PostgreSQL the rows go as one array per column into a fixed `INSERT ... SELECT FROM
+unnest(...)`: the statement text is the same for every batch size, so psycopg converts it
+once and the server runs it as a prepared statement (a multi-row VALUES list is a new,
+long statement for every batch size, parsed again each time). Elsewhere it is one Core
+multi-row INSERT.
+"""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+import json
+from dataclasses import dataclass, fields
 from datetime import datetime
+from functools import cache
 from typing import Any
 
-from sqlalchemy import insert
+from sqlalchemy import JSON, insert
+from sqlalchemy.dialects import postgresql
 from sqlalchemy.orm import Session
 
+from app.db.base import utcnow
 from app.db.ingest_models import Detection
 
 
@@ -44,14 +55,53 @@ class DetRow:
     id: int | None = None
 
 
+_FIELDS = tuple(f.name for f in fields(DetRow) if f.name != "id")
+
+
+@cache
+def _pg_insert() -> tuple[str, tuple[str, ...]]:
+    """The unnest INSERT of every DetRow column and created_at, and its JSON columns."""
+    table = Detection.__table__
+    cols = (*_FIELDS, "created_at")
+    dialect = postgresql.dialect()  # type: ignore[no-untyped-call]
+    json_cols = tuple(c for c in cols if isinstance(table.c[c].type, JSON))
+    arrays = ", ".join(
+        f"CAST(%({c})s AS text[])"
+        if c in json_cols
+        else f"CAST(%({c})s AS {table.c[c].type.compile(dialect=dialect)}[])"
+        for c in cols
+    )
+    outs = ", ".join(f"CAST(u.{c} AS json)" if c in json_cols else f"u.{c}" for c in cols)
+    sql = (
+        f"INSERT INTO {table.name} ({', '.join(cols)}) SELECT {outs} "  # noqa: S608 (model names)
+        f"FROM unnest({arrays}) WITH ORDINALITY AS u({', '.join(cols)}, n) "
+        f"ORDER BY u.n RETURNING {table.name}.id"
+    )
+    return sql, json_cols
+
+
 def insert_rows(session: Session, rows: list[DetRow]) -> None:
-    """INSERT the rows (one multi-row statement) and set their ids."""
+    """INSERT the rows (one statement) and set their ids."""
     if not rows:
         return
-    values = [{k: v for k, v in asdict(r).items() if k != "id"} for r in rows]
-    table = Detection.__table__
-    stmt = insert(table).returning(table.c.id, sort_by_parameter_order=True)
-    # Core, not the ORM bulk path: one multi-row INSERT whatever the None pattern
-    ids = session.connection().execute(stmt, values).scalars().all()
+    conn = session.connection()
+    if conn.dialect.name == "postgresql":
+        sql, json_cols = _pg_insert()
+        params: dict[str, list[Any]] = {
+            f: [json.dumps(getattr(r, f)) for r in rows]
+            if f in json_cols
+            else [getattr(r, f) for r in rows]
+            for f in _FIELDS
+        }
+        params["created_at"] = [utcnow()] * len(rows)
+        # ids come from the sequence in the SELECT's order (ORDER BY the ordinality), so
+        # sorted they are the rows' ids in order, as SQLAlchemy's own insertmanyvalues
+        # assumes for integer keys
+        ids = sorted(conn.exec_driver_sql(sql, params).scalars().all())
+    else:
+        values = [{f: getattr(r, f) for f in _FIELDS} for r in rows]
+        table = Detection.__table__
+        stmt = insert(table).returning(table.c.id, sort_by_parameter_order=True)
+        ids = conn.execute(stmt, values).scalars().all()
     for r, i in zip(rows, ids, strict=True):
         r.id = i

@@ -9,6 +9,8 @@ from sqlalchemy.orm import Session
 
 from app.db.ingest_models import Detection, Frame
 from app.errors import ConflictError, NotFoundError
+from app.geo import images
+from app.geo.errors import GeoError
 from app.services.alarms import get_alarm
 from app.services.spatial import overlay_items, view
 
@@ -45,7 +47,12 @@ def render(session: Session, alarm_id: int) -> bytes:
     det = session.get(Detection, a.opening_detection_id) if a.opening_detection_id else None
     if frame is None:
         raise NotFoundError(f"alarm {alarm_id} has no evidence frame")
-    img = cv2.imdecode(np.frombuffer(frame.jpeg, np.uint8), cv2.IMREAD_COLOR)
+    try:  # a stored frame declares the size it was checked at, or it is not drawn
+        img = images.decode(
+            frame.jpeg, frame.width * frame.height, "file", ("jpeg",), cv2.IMREAD_COLOR
+        )
+    except GeoError as exc:
+        raise ConflictError(f"the evidence frame cannot be drawn: {exc.message}") from exc
     try:
         v = view(session, frame.camera_id, frame.pan, frame.tilt, frame.zoom)
         _polylines(img, overlay_items(session, v))

@@ -3,16 +3,16 @@
 from __future__ import annotations
 
 import uuid
-from datetime import datetime, timedelta
+from datetime import UTC, datetime, timedelta
 
-import cv2
-import numpy as np
-from sqlalchemy import and_, delete, select
+from sqlalchemy import Select, and_, delete, select
 from sqlalchemy.orm import Session
 
 from app.db.ingest_models import Frame
 from app.db.models import Camera
 from app.errors import InvalidError, NotFoundError
+from app.geo import images
+from app.geo.errors import GeoError
 from app.services import events
 from app.services.cameras import mark_active
 
@@ -24,19 +24,29 @@ def store_frame(
     ptz: dict[str, float],
     captured_at: datetime,
     ttl_s: float,
+    max_future_s: float,
+    max_pixels: int,
 ) -> Frame:
-    """Check the JPEG matches the camera, store it, expire old frames, announce it."""
-    if jpeg[:2] != b"\xff\xd8":
-        raise InvalidError("the file is not a JPEG", ["body", "file"])
-    img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        raise InvalidError("the JPEG cannot be decoded", ["body", "file"])
-    h, w = img.shape
-    if (w, h) != (cam.image_width, cam.image_height):
+    """Check the frame's time and JPEG (its header before decoding), store it, expire old
+    frames (by server receive time), announce it."""
+    now = datetime.now(UTC)
+    if captured_at > now + timedelta(seconds=max_future_s):
         raise InvalidError(
-            f"the frame is {w}x{h} but the camera is {cam.image_width}x{cam.image_height}",
-            ["body", "file"],
+            f"captured_at is more than {max_future_s:g} s in the future", ["body", "captured_at"]
         )
+    try:
+        head = images.read_header(jpeg, "file")
+        if head.format != "jpeg":
+            raise GeoError("the file is not a JPEG", "file")
+        images.check_pixels(head, max_pixels, "file")
+        if (head.width, head.height) != (cam.image_width, cam.image_height):
+            raise GeoError(_size_msg(head.width, head.height, cam), "file")
+        img = images.decode(jpeg, max_pixels, "file", ("jpeg",))
+    except GeoError as exc:
+        raise InvalidError(exc.message, ["body", "file"]) from exc
+    h, w = img.shape
+    if (w, h) != (cam.image_width, cam.image_height):  # e.g. an EXIF rotation
+        raise InvalidError(_size_msg(w, h, cam), ["body", "file"])
     frame = Frame(
         id=uuid.uuid4().hex,
         camera_id=cam.id,
@@ -48,11 +58,12 @@ def store_frame(
         height=h,
         bytes=len(jpeg),
         jpeg=jpeg,
+        created_at=now,
     )
     session.add(frame)
     mark_active(cam)
     session.flush()
-    expire_frames(session, cam.id, captured_at - timedelta(seconds=ttl_s))
+    expire_frames(session, cam.id, now - timedelta(seconds=ttl_s), now, max_future_s)
     events.publish(
         session,
         "camera.frame",
@@ -66,25 +77,38 @@ def store_frame(
     return frame
 
 
-def expire_frames(session: Session, camera_id: int, before: datetime) -> int:
-    """Delete a camera's frames captured before `before`, except evidence and the latest."""
-    latest = session.scalar(
-        select(Frame.id)
-        .where(Frame.camera_id == camera_id)
-        .order_by(Frame.captured_at.desc())
-        .limit(1)
-    )
-    res = session.execute(
-        delete(Frame).where(
-            and_(
-                Frame.camera_id == camera_id,
-                Frame.captured_at < before,
-                Frame.is_evidence.is_(False),
-                Frame.id != latest,
-            )
+def _size_msg(w: int, h: int, cam: Camera) -> str:
+    """Why a frame of this size does not fit the camera."""
+    return f"the frame is {w}x{h} but the camera is {cam.image_width}x{cam.image_height}"
+
+
+def _newest(camera_id: int, now: datetime, max_future_s: float) -> Select[tuple[Frame]]:
+    """The camera's frames newest first by capture time, ignoring any dated further ahead
+    of the server's clock than a frame may be (so a bad client clock cannot pin "latest")."""
+    return (
+        select(Frame)
+        .where(
+            Frame.camera_id == camera_id,
+            Frame.captured_at <= now + timedelta(seconds=max_future_s),
         )
+        .order_by(Frame.captured_at.desc(), Frame.created_at.desc())
     )
-    return int(res.rowcount or 0)
+
+
+def expire_frames(
+    session: Session, camera_id: int, before: datetime, now: datetime, max_future_s: float
+) -> int:
+    """Delete a camera's frames received (server time) before `before`, except evidence and
+    the latest."""
+    latest = session.scalar(
+        _newest(camera_id, now, max_future_s).with_only_columns(Frame.id).limit(1)
+    )
+    cond = and_(
+        Frame.camera_id == camera_id, Frame.created_at < before, Frame.is_evidence.is_(False)
+    )
+    if latest is not None:
+        cond = and_(cond, Frame.id != latest)
+    return int(session.execute(delete(Frame).where(cond)).rowcount or 0)
 
 
 def nearest_frame(session: Session, camera_id: int, t: datetime, window_s: float) -> Frame | None:
@@ -104,14 +128,9 @@ def get_frame(session: Session, frame_id: str) -> Frame:
     return f
 
 
-def latest_frame(session: Session, camera_id: int) -> Frame:
-    """The newest frame of a camera or 404."""
-    f = session.scalar(
-        select(Frame)
-        .where(Frame.camera_id == camera_id)
-        .order_by(Frame.captured_at.desc())
-        .limit(1)
-    )
+def latest_frame(session: Session, camera_id: int, max_future_s: float) -> Frame:
+    """The newest frame of a camera (by capture time, bounded by the server's clock) or 404."""
+    f = session.scalar(_newest(camera_id, datetime.now(UTC), max_future_s).limit(1))
     if f is None:
         raise NotFoundError(f"camera {camera_id} has no frame yet")
     return f

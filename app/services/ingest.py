@@ -13,17 +13,18 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 from sqlalchemy.orm.attributes import flag_modified
 
-from app.db.ingest_models import Detection, Frame, IdempotencyRecord, Track
+from app.db.ingest_models import Alarm, Detection, Frame, IdempotencyRecord, Track
 from app.db.pagination import paginate
 from app.errors import ConflictError, InvalidError
 from app.geo.relations import Verdict, classify
 from app.geo.spatial import Located, locate
 from app.services import events
 from app.services.alarm_rules import Rules, RuleState, Want, apply, end_stale, resolve_tracks
-from app.services.area_index import areas_near
-from app.services.cameras import get_camera, mark_active
+from app.services.area_index import areas_near, mine_rules
+from app.services.auth import Principal
+from app.services.camera_cache import CameraState, camera_state
 from app.services.det_rows import DetRow, insert_rows
-from app.services.spatial import View, view
+from app.services.spatial import View, view_of
 
 TRACK_STATE = (
     "last_seen_at",
@@ -48,6 +49,15 @@ class IngestConfig:
 def body_hash(body: dict[str, Any]) -> str:
     """SHA-256 of a request body in canonical JSON."""
     return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def idempotency_scope(who: Principal) -> str:
+    """Whose Idempotency-Keys these are: a key's or user's id (names repeat), or bootstrap."""
+    if who.kind == "key" and who.key_id is not None:
+        return f"key#{who.key_id}"
+    if who.kind == "user" and who.user_id is not None:
+        return f"user#{who.user_id}"
+    return f"{who.kind}#"
 
 
 def replay(session: Session, actor: str, key: str, sha: str) -> dict[str, Any] | None:
@@ -88,12 +98,12 @@ def _check(body: dict[str, Any], width: int, height: int, max_future_s: float) -
 
 
 def _locate(
-    session: Session, body: dict[str, Any], uv: np.ndarray
+    session: Session, st: CameraState, body: dict[str, Any], uv: np.ndarray
 ) -> tuple[View | None, Located | None, str | None]:
     """The view and located points, or why nothing can be located."""
     p = body["ptz"]
     try:
-        v = view(session, body["camera_id"], p["pan"], p["tilt"], p["zoom"])
+        v = view_of(session, st.camera, st.calibration, st.dem, p["pan"], p["tilt"], p["zoom"])
     except ConflictError:
         return None, None, "the camera has no calibration"
     except InvalidError as exc:
@@ -187,9 +197,9 @@ def ingest(
     session: Session, actor: str, body: dict[str, Any], key: str | None, cfg: IngestConfig
 ) -> dict[str, Any]:
     """Store one batch; the response per object (see DESIGN.md §9)."""
-    cam = get_camera(session, body["camera_id"])
+    st = camera_state(session, body["camera_id"])  # one query when nothing changed
+    cam = st.camera
     _check(body, cam.image_width, cam.image_height, cfg.max_future_s)
-    mark_active(cam)
     frame_id = body.get("frame_id")
     if frame_id is not None:
         f = session.get(Frame, frame_id)
@@ -202,13 +212,15 @@ def ingest(
         [o["ground_point"] or [(o["bbox"][0] + o["bbox"][2]) / 2, o["bbox"][3]] for o in objs],
         float,
     )
-    v, loc, why = _locate(session, body, uv)
+    v, loc, why = _locate(session, st, body, uv)
     verdicts: list[Any] = [None] * len(objs)
     if loc is not None and v is not None:
         ok = np.array([s == "located" for s in loc.status])
         if ok.any():
             idx = np.flatnonzero(ok)
-            licences, zones = areas_near(session, v.site, cam, loc.lon[idx], loc.lat[idx])
+            licences, zones = areas_near(
+                session, v.site, cam, loc.lon[idx], loc.lat[idx], (st.mines_gen, st.zones_gen)
+            )
             res = classify(
                 loc.lon[idx],
                 loc.lat[idx],
@@ -232,19 +244,19 @@ def ingest(
         )
         for i, o in enumerate(objs)
     ]
-    tracks = resolve_tracks(session, v.site if v else None, cam.id, wants, t, cfg.rules)
+    episodes: dict[int, list[Alarm]] = {}
+    tracks = resolve_tracks(session, v.site if v else None, cam.id, wants, t, cfg.rules, episodes)
     dets = [
         _detection(cam.id, frame_id, t, body["ptz"], o, uv[i], loc, i, why, verdicts[i], tracks[i])
         for i, o in enumerate(objs)
     ]
-    state = RuleState(session, tracks, cfg.rules)
+    state = RuleState(session, tracks, cfg.rules, mine_rules(session, st.mines_gen), episodes)
     with session.no_autoflush:
         for det, track in zip(dets, tracks, strict=True):
             if track is not None:
                 alarm = apply(state, track, det)
                 det.alarm_id = alarm.id if alarm else None
-        # the same columns for every track: the flush sends one executemany, not one
-        # UPDATE per track
+        # the same columns for every track: the flush sends one executemany
         for tr in {id(t): t for t in tracks if t is not None}.values():
             for f in TRACK_STATE:
                 flag_modified(tr, f)

@@ -12,6 +12,7 @@ import numpy as np
 from sqlalchemy.orm import Session
 
 from app.errors import InvalidError
+from app.geo import images
 from app.geo.calib_report import intrinsics_report
 from app.geo.errors import GeoError
 from app.geo.patterns import Found, PatternSpec, find_pattern
@@ -21,7 +22,7 @@ from app.services.cameras import get_camera
 from app.services.spatial import geo_error
 
 MAX_IMAGES = 200
-MAX_PIXELS = 40_000_000
+MAX_PIXELS = 50_000_000  # per image, as its header declares (PITWATCH_MAX_IMAGE_PIXELS)
 
 
 @dataclass(frozen=True)
@@ -32,16 +33,22 @@ class Upload:
     data: bytes
 
 
-def _decode(up: Upload) -> tuple[np.ndarray | None, str | None]:
-    """Grey image of an upload, or why it cannot be used."""
-    buf = np.frombuffer(up.data, np.uint8)
-    if len(buf) == 0:
+def _decode(up: Upload, max_pixels: int) -> tuple[np.ndarray | None, str | None]:
+    """Grey image of an upload, or why it cannot be used (the size its header declares is
+    checked before decoding)."""
+    if not up.data:
         return None, "empty file"
-    img = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
+    try:
+        head = images.read_header(up.data, "files")
+    except GeoError as exc:
+        return None, f"not a decodable image (JPEG or PNG): {exc.message}"
+    try:
+        images.check_pixels(head, max_pixels, "files")
+    except GeoError as exc:
+        return None, exc.message
+    img = cv2.imdecode(np.frombuffer(up.data, np.uint8), cv2.IMREAD_GRAYSCALE)
     if img is None:
-        return None, "not a decodable image (JPEG, PNG, TIFF or BMP)"
-    if img.size > MAX_PIXELS:
-        return None, f"{img.shape[1]}x{img.shape[0]} is over {MAX_PIXELS // 1_000_000} MP"
+        return None, f"not a decodable image: the {head.format.upper()} cannot be decoded"
     return img, None
 
 
@@ -49,12 +56,13 @@ def find_all(
     uploads: Iterable[Upload],
     spec: PatternSpec,
     progress: Callable[[str], None] | None = None,
+    max_pixels: int = MAX_PIXELS,
 ) -> tuple[list[tuple[str, Found]], tuple[int, int]]:
     """Pattern search over every image; all usable images must share one size."""
     views: list[tuple[str, Found]] = []
     size: tuple[int, int] | None = None
     for up in uploads:
-        img, why = _decode(up)
+        img, why = _decode(up, max_pixels)
         if img is not None:
             here = (img.shape[1], img.shape[0])
             size = size or here
@@ -64,7 +72,8 @@ def find_all(
         if progress:
             progress(up.name)
     if size is None:
-        raise GeoError("none of the files is a decodable image", "files")
+        why = "; ".join(f"{name}: {f.reason}" for name, f in views[:3])
+        raise GeoError(f"none of the files is a decodable image ({why})", "files")
     return views, size
 
 
@@ -74,6 +83,7 @@ def run(
     flags: ZhangFlags,
     outlier_factor: float,
     progress: Callable[[str], None] | None = None,
+    max_pixels: int = MAX_PIXELS,
 ) -> ZhangResult:
     """Find and calibrate (raises GeoError naming the field)."""
     if not uploads:
@@ -81,7 +91,7 @@ def run(
     if len(uploads) > MAX_IMAGES:
         raise GeoError(f"at most {MAX_IMAGES} images per calibration", "files")
     spec.validate()
-    views, size = find_all(uploads, spec, progress)
+    views, size = find_all(uploads, spec, progress, max_pixels)
     return calibrate(views, size, flags, outlier_factor)
 
 
@@ -114,11 +124,12 @@ def fit_and_store(
     as_linear: bool,
     save: bool,
     actor: str,
+    max_pixels: int = MAX_PIXELS,
 ) -> dict[str, Any]:
     """Calibrate, make the result a zoom stop and (when `save`) a new calibration version."""
     cam = get_camera(session, camera_id)
     try:
-        res = run(uploads, spec, flags, outlier_factor)
+        res = run(uploads, spec, flags, outlier_factor, max_pixels=max_pixels)
         scaled = scale_to(res, cam.image_width, cam.image_height)
     except GeoError as exc:
         raise geo_error(exc) from exc

@@ -15,6 +15,8 @@ from sqlalchemy.orm import Session
 
 from app.db.models import Mine
 from app.errors import ConflictError, InvalidError
+from app.geo.crs import parse_crs
+from app.geo.errors import GeoError
 from app.services.datums import site_from_request
 from app.services.mines import create_mine, update_mine
 
@@ -31,16 +33,25 @@ def _date(value: Any, loc: list[str | int]) -> date | None:
         raise InvalidError(f"not an ISO date (YYYY-MM-DD): {value!r}", loc) from exc
 
 
-def _number(value: Any, loc: list[str | int], minimum: float | None = None) -> float | None:
-    """A finite number or None."""
+def _number(
+    value: Any, loc: list[str | int], minimum: float | None = None, maximum: float | None = None
+) -> float | None:
+    """A finite number (within the bounds given) or None."""
     if value in (None, ""):
         return None
     try:
         v = float(value)
     except (TypeError, ValueError) as exc:
         raise InvalidError(f"not a number: {value!r}", loc) from exc
-    if not math.isfinite(v) or (minimum is not None and v < minimum):
-        raise InvalidError(f"must be a finite number >= {minimum}: {value!r}", loc)
+    low = minimum is not None and v < minimum
+    high = maximum is not None and v > maximum
+    if not math.isfinite(v) or low or high:
+        bounds = " and ".join(
+            f"{op} {b:g}" for op, b in ((">=", minimum), ("<=", maximum)) if b is not None
+        )
+        raise InvalidError(
+            f"must be a finite number{' ' + bounds if bounds else ''}: {value!r}", loc
+        )
     return v
 
 
@@ -56,8 +67,8 @@ def _mine_fields(props: dict[str, Any], loc: list[str | int]) -> dict[str, Any]:
         "valid_from": _date(props.get("valid_from"), [*loc, "valid_from"]),
         "valid_to": _date(props.get("valid_to"), [*loc, "valid_to"]),
     }
-    for k in ("warning_band_m", "cross_border_radius_m"):
-        v = _number(props.get(k), [*loc, k], 0.0)
+    for k, most in (("warning_band_m", 10_000.0), ("cross_border_radius_m", 100_000.0)):
+        v = _number(props.get(k), [*loc, k], 0.0, most)
         if v is not None:
             out[k] = v
     return out
@@ -160,6 +171,11 @@ def import_mines(
     if on_conflict not in ("error", "update"):
         raise InvalidError("on_conflict must be 'error' or 'update'", ["body", "on_conflict"])
     site_from_request(session, datum or {})  # the form's datum fields, checked once
+    if crs is not None:
+        try:
+            parse_crs(crs, "crs")  # the form's crs, named as such
+        except GeoError as exc:
+            raise InvalidError(exc.message, ["body", "crs"]) from exc
     looks_json = filename.lower().endswith((".json", ".geojson")) or text.lstrip().startswith("{")
     records = parse_geojson(text, crs) if looks_json else parse_csv(text, crs, xy_order)
     seen: set[str] = set()

@@ -113,6 +113,29 @@ def alarm_event(session: Session, event_type: str, a: Alarm, force: bool = True)
     enqueue(session, event_type, alarm_payload(session, a, PUBLIC["url"]), a.mine_id)
 
 
+def camera_offline(session: Session, now: datetime, offline_s: float) -> int:
+    """camera.offline for cameras silent longer than `offline_s` (once per silence)."""
+    cutoff = now - timedelta(seconds=offline_s)
+    cams = list(
+        session.scalars(
+            select(Camera).where(
+                Camera.last_activity_at.is_not(None),
+                Camera.last_activity_at < cutoff,
+                Camera.offline_notified_at.is_(None),
+            )
+        )
+    )
+    for c in cams:
+        c.offline_notified_at = now
+        last = c.last_activity_at.isoformat() if c.last_activity_at else None
+        enqueue(
+            session,
+            "camera.offline",
+            {"camera": {"id": c.id, "name": c.name, "last_activity_at": last}},
+        )
+    return len(cams)
+
+
 def wake_after_commit(session: Session) -> None:
     """Have this process's worker look at the outbox right after the commit."""
     session.info[_WAKE_KEY] = True

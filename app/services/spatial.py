@@ -13,6 +13,7 @@ from sqlalchemy.orm import Session
 
 from app.db.models import Camera, CameraCalibration, Dem, RestrictedZone
 from app.errors import ConflictError, InvalidError, loc_of
+from app.geo.antimeridian import joined_rings
 from app.geo.camera import CameraModel
 from app.geo.errors import GeoError
 from app.geo.local import LocalFrame
@@ -20,7 +21,6 @@ from app.geo.overlay import footprint, horizon, polygon_overlay, skyline
 from app.geo.raycast import Terrain
 from app.geo.spatial import Sigmas, Site, check_pixels, locate, project
 from app.services import dem_cache
-from app.services.area_index import rings_of
 from app.services.calibrations import active_calibration, to_models
 from app.services.cameras import get_camera
 
@@ -61,9 +61,11 @@ def camera_position(cam: Camera, cal: CameraCalibration | None) -> tuple[float, 
     return cam.latitude, cam.longitude, cam.effective_height_m
 
 
-def site_for(session: Session, cam: Camera, cal: CameraCalibration | None) -> Site:
+def site_for(
+    session: Session, cam: Camera, cal: CameraCalibration | None, dem: Dem | None = None
+) -> Site:
     """The PTZ-independent part, cached by everything it depends on."""
-    dem = session.get(Dem, cam.dem_id)
+    dem = dem or session.get(Dem, cam.dem_id)
     assert dem is not None
     lat, lon, height = camera_position(cam, cal)
     k = cal.refraction_k if cal is not None else 0.13
@@ -102,19 +104,32 @@ def view(
     """A camera at a PTZ state with its active (or the given) calibration; 409 when none."""
     cam = get_camera(session, camera_id)
     cal = cal or active_calibration(session, camera_id)
+    return view_of(session, cam, cal, session.get(Dem, cam.dem_id), pan, tilt, zoom)
+
+
+def view_of(
+    session: Session,
+    cam: Camera,
+    cal: CameraCalibration | None,
+    dem: Dem | None,
+    pan: float,
+    tilt: float,
+    zoom: float,
+) -> View:
+    """`view` of rows already at hand (e.g. a cached camera state); 409 without a
+    calibration."""
     if cal is None:
         raise ConflictError(
-            f"camera {camera_id} has no calibration; POST one to "
-            f"/api/v1/cameras/{camera_id}/calibrations first"
+            f"camera {cam.id} has no calibration; POST one to "
+            f"/api/v1/cameras/{cam.id}/calibrations first"
         )
     intr, mount = to_models(cal)
     try:
         model = CameraModel.at_ptz(intr, mount, pan, tilt, zoom, cam.image_width, cam.image_height)
     except GeoError as exc:
         raise geo_error(exc) from exc
-    dem = session.get(Dem, cam.dem_id)
     sig = Sigmas(cal.pixel_sigma_px, cal.calibration_sigma_deg, dem.height_sigma_m if dem else 5.0)
-    return View(cam, cal, site_for(session, cam, cal), model, sig)
+    return View(cam, cal, site_for(session, cam, cal, dem), model, sig)
 
 
 def _num(v: float) -> float | None:
@@ -196,7 +211,7 @@ def overlay_items(session: Session, v: View) -> list[dict[str, Any]]:
                 "kind": "licensed_area",
                 "id": m.id,
                 "name": m.name,
-                "polylines": polygon_overlay(v.site, v.model, rings_of(m.licensed_area)),
+                "polylines": polygon_overlay(v.site, v.model, joined_rings(m.licensed_area)),
             }
         )
     for z in session.scalars(select(RestrictedZone)):
@@ -205,7 +220,7 @@ def overlay_items(session: Session, v: View) -> list[dict[str, Any]]:
                 "kind": "restricted_zone",
                 "id": z.id,
                 "name": z.name,
-                "polylines": polygon_overlay(v.site, v.model, rings_of(z.area)),
+                "polylines": polygon_overlay(v.site, v.model, joined_rings(z.area)),
             }
         )
     return items

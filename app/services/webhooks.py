@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import base64
-import ipaddress
+import hashlib
+import hmac
 import secrets
-import socket
 from datetime import UTC, datetime, timedelta
 from typing import Any
 from urllib.parse import urlsplit
@@ -17,7 +17,7 @@ from app.db import audit
 from app.db.pagination import paginate
 from app.db.webhook_models import DeliveryAttempt, OutboxMessage, WebhookEndpoint
 from app.errors import ConflictError, InvalidError, NotFoundError
-from app.services import outbox
+from app.services import netguard, outbox
 
 EVENT_TYPES = (
     "alarm.raised",
@@ -34,23 +34,13 @@ def new_secret() -> str:
 
 
 def blocked_address(host: str) -> str | None:
-    """Why a host may not be called (it resolves to a non-public address), else None."""
+    """Why a host may not be called (an address it resolves to is not globally reachable,
+    by the IANA special-purpose registries), else None."""
     try:
-        infos = socket.getaddrinfo(host, None, proto=socket.IPPROTO_TCP)
-    except (socket.gaierror, UnicodeError):
+        addresses = netguard.resolve(host)
+    except (OSError, UnicodeError):
         return f"{host} does not resolve"
-    for info in infos:
-        ip = ipaddress.ip_address(info[4][0])
-        if (
-            ip.is_private
-            or ip.is_loopback
-            or ip.is_link_local
-            or ip.is_multicast
-            or ip.is_reserved
-            or ip.is_unspecified
-        ):
-            return f"{host} resolves to {ip}, a non-public address"
-    return None
+    return netguard.why_refused(host, addresses)
 
 
 def check_url(url: str, allow_private: bool, loc: list[str | int]) -> None:
@@ -179,3 +169,13 @@ def resend(session: Session, webhook_id: int, message_id: int, actor: str) -> Ou
     audit.record(session, actor, "webhook.resend", "webhook", webhook_id, {"message": m.msg_id})
     outbox.wake_after_commit(session)
     return m
+
+
+def sign(secrets_: list[str], msg_id: str, ts: int, body: str) -> str:
+    """The webhook-signature header: `v1,<base64 HMAC-SHA256>` per secret, space-separated."""
+    out = []
+    for s in secrets_:
+        key = base64.b64decode(s.removeprefix("whsec_"))
+        mac = hmac.new(key, f"{msg_id}.{ts}.{body}".encode(), hashlib.sha256).digest()
+        out.append("v1," + base64.b64encode(mac).decode())
+    return " ".join(out)

@@ -43,6 +43,10 @@ function live() {
     upsert(a, false);
     if (a.status) showAlarm(a);
   });
+  // the server could not replay everything missed while disconnected: reload the lists
+  es.addEventListener("stream.resync", () => { loadAlarms(state); soon(refreshDetections, 500); });
+  // the credentials behind the stream were revoked or expired
+  es.addEventListener("stream.closed", () => { es.close(); location.reload(); });
   es.addEventListener("camera.frame", (e) => {
     const f = JSON.parse(e.data);
     soon(refreshDetections, 3000);
