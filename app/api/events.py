@@ -160,7 +160,7 @@ async def stream(
                 if sub.overflowed:  # some were forgotten: catch up from the log first
                     stash = fresh
                     continue
-                out = sent.frames(fresh, wanted)
+                out = sent.live(fresh, wanted)
                 if out:
                     yield out
         finally:
@@ -174,7 +174,9 @@ async def stream(
 
 
 class Sent:
-    """The ids a stream has sent lately (events can arrive twice: live and from the log)."""
+    """What a stream has sent lately. Events can arrive twice only around a catch-up (read
+    from the log while the feed holds them too), so only the ids of a catch-up are kept,
+    for the events that follow it; live events pass with no per-event bookkeeping."""
 
     def __init__(self, size: int) -> None:
         self._order: deque[int] = deque()
@@ -183,7 +185,7 @@ class Sent:
         self.newest: int | None = None
 
     def frames(self, evs: list[Event], wanted: set[str]) -> bytes:
-        """The frames of the wanted events not sent before."""
+        """Catch-up: the frames of the wanted events not sent before (their ids kept)."""
         chunk: list[bytes] = []
         for ev in evs:
             if ev.id in self._ids:
@@ -196,3 +198,17 @@ class Sent:
             if ev.type in wanted:
                 chunk.append(ev.frame)
         return b"".join(chunk)
+
+    def live(self, evs: list[Event], wanted: set[str]) -> bytes:
+        """Live: the frames of the wanted events (a repeat of a recent catch-up dropped)."""
+        if not evs:
+            return b""
+        if self._ids:
+            if evs[0].id > max(self._ids) and evs[-1].id > max(self._ids):
+                self._ids.clear()  # past the catch-up: nothing can repeat any more
+                self._order.clear()
+            else:
+                return self.frames(evs, wanted)
+        top = max(evs[0].id, evs[-1].id)
+        self.newest = top if self.newest is None else max(self.newest, top)
+        return b"".join([ev.frame for ev in evs if ev.type in wanted])

@@ -34,7 +34,7 @@ log = logging.getLogger("pitwatch.delivery")
 # delays before attempts 1, 2, ...: immediately, 5 s, 5 min, 30 min, 2 h, 5 h, then 10 h
 # seven times: 13 attempts over about 3.2 days
 DEFAULT_SCHEDULE = (0, 5, 300, 1800, 7200, 18000, *([36000] * 7))
-LEASE_S = 60.0  # a lease lasts the attempt's deadline and this much more, to record it
+LEASE_S = 15.0  # a lease lasts the attempt's deadline and this much more, to record it
 CONCURRENCY = 8  # attempts in flight per worker
 PER_ENDPOINT = 2  # of which at most this many to one endpoint
 
