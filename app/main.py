@@ -24,8 +24,8 @@ from app.api import (
     dems,
     detections,
     errors,
+    georef,
     mines,
-    spatial,
     webhooks,
     zones,
 )
@@ -92,7 +92,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         cameras,
         calibrations,
         calibration_fits,
-        spatial,
+        georef,
         detections,
         alarms,
         events_api,

@@ -24,8 +24,9 @@ import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from app.db.alarm_models import Alarm
+from app.db.detection_models import Track
 from app.db.engine import make_engine, make_session_factory
-from app.db.ingest_models import Alarm, Track
 from app.db.migrate import upgrade
 from tests.conftest import ADMIN, DEMS
 from tests.servers import running_server, server_env

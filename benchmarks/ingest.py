@@ -30,7 +30,7 @@ from sqlalchemy import create_engine, insert, select, text
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.db import models as _models  # noqa: F401  (registers every table)
-from app.db.ingest_models import Detection
+from app.db.detection_models import Detection
 from tests.conftest import ADMIN, PG_SERVER
 from tests.ingest_helpers import batch, box, make_site
 from tests.servers import running_server, server_env

@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from app.geo.dem import prepare_dem
 from app.geo.local import EARTH_RADIUS_M, LocalFrame, curvature_coefficient
 from app.geo.raycast import LOCATED, Terrain, cast_rays
-from app.geo.raymarch import march_numpy, march_reference, surface_gap
+from tests.reference.raymarch import march_numpy, march_reference, surface_gap
 
 DEM = (
     Path(__file__).resolve().parents[2]

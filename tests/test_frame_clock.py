@@ -9,7 +9,7 @@ from pathlib import Path
 
 from fastapi.testclient import TestClient
 
-from app.db.ingest_models import Frame
+from app.db.frame_models import Frame
 from app.main import create_app
 from tests.conftest import ADMIN, make_settings
 from tests.ingest_helpers import jpeg, make_site, post_frame

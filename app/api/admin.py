@@ -8,7 +8,8 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Path
 from pydantic import Field
 
-from app.api.deps import DB, Admin, Paging
+from app.api.deps import DB, Admin
+from app.api.params import Paging
 from app.api.schemas import In, ListOf, Out
 from app.services import auth as auth_service
 

@@ -9,8 +9,8 @@ from fastapi import APIRouter, Depends, Path, Query
 from fastapi.responses import JSONResponse, Response
 from pydantic import Field
 
-from app.api.deps import DB, Operator, Paging, Reader
-from app.api.params import Bound
+from app.api.deps import DB, Operator, Reader
+from app.api.params import Bound, Paging
 from app.api.schemas import In, Out
 from app.services import alarms as alarm_service
 from app.services import evidence

@@ -9,8 +9,8 @@ from fastapi import APIRouter, Path
 from fastapi.responses import Response
 from pydantic import Field
 
-from app.api.deps import DB, Admin, Paging, Reader
-from app.api.params import DatumFields, DatumTransformationOut
+from app.api.deps import DB, Admin, Reader
+from app.api.params import DatumFields, DatumTransformationOut, Paging
 from app.api.schemas import In, ListOf, Out
 from app.services import datums as datum_service
 

@@ -11,8 +11,8 @@ from fastapi import APIRouter, Depends, File, Form, Path, UploadFile
 from fastapi.responses import Response
 from pydantic import Field
 
-from app.api.deps import DB, Admin, Paging, Reader, get_settings
-from app.api.params import DatumTransformationOut, datum_form
+from app.api.deps import DB, Admin, Reader, get_settings
+from app.api.params import DatumTransformationOut, Paging, datum_form
 from app.api.schemas import ListOf, Out
 from app.config import Settings
 from app.errors import InvalidError

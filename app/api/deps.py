@@ -1,4 +1,4 @@
-"""Request dependencies: database unit of work, the caller, scope checks, paging."""
+"""Request dependencies: database unit of work, the caller, scope checks."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import hmac
 from collections.abc import Callable, Iterator
 from typing import Annotated
 
-from fastapi import Depends, Query, Request
+from fastapi import Depends, Request
 from sqlalchemy.orm import Session
 
 from app.config import Settings
@@ -112,19 +112,3 @@ Reader = Annotated[Principal, Depends(require("read"))]
 Admin = Annotated[Principal, Depends(require("admin"))]
 Operator = Annotated[Principal, Depends(require("operate"))]
 Ingestor = Annotated[Principal, Depends(require("ingest"))]
-
-
-class Page:
-    """Cursor and limit query parameters of a list."""
-
-    def __init__(
-        self,
-        request: Request,
-        cursor: Annotated[str | None, Query(max_length=200)] = None,
-        limit: Annotated[int, Query(ge=1, le=500)] = 100,
-    ) -> None:
-        self.cursor = cursor
-        self.limit = min(limit, get_settings(request).max_page_size)
-
-
-Paging = Annotated[Page, Depends()]

@@ -10,10 +10,9 @@ from pydantic import Field
 from sqlalchemy.exc import IntegrityError, OperationalError
 
 from app.api.alarms import DetectionOut
-from app.api.deps import DB, Ingestor, Paging, Reader, get_settings
-from app.api.params import Bound, Instant, Real
+from app.api.deps import DB, Ingestor, Reader, get_settings
+from app.api.params import Bound, Instant, Paging, Ptz, Real
 from app.api.schemas import In
-from app.api.spatial import Ptz
 from app.config import Settings
 from app.services import frames as frame_service
 from app.services.alarm_rules import Rules

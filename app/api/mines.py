@@ -9,8 +9,8 @@ from fastapi import APIRouter, Depends, File, Form, Path, Query, UploadFile
 from fastapi.responses import Response
 from pydantic import Field
 
-from app.api.deps import DB, Admin, Paging, Reader
-from app.api.params import DatumFields, DatumTransformationOut, datum_form
+from app.api.deps import DB, Admin, Reader
+from app.api.params import DatumFields, DatumTransformationOut, Paging, datum_form
 from app.api.schemas import In, ListOf, Out
 from app.errors import InvalidError
 from app.services import mine_import

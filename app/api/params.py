@@ -1,4 +1,4 @@
-"""Request and answer types shared by several routers."""
+"""Request types shared by several routers: path ids, PTZ, paging, times, datums."""
 
 from __future__ import annotations
 
@@ -6,9 +6,10 @@ import sys
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
-from fastapi import Form
+from fastapi import Depends, Form, Path, Query, Request
 from pydantic import AfterValidator, AwareDatetime, Field
 
+from app.api.deps import get_settings
 from app.api.schemas import In, Out
 from app.errors import InvalidError
 
@@ -131,3 +132,47 @@ def datum_form(
         "pipeline": pipeline or None,
         "site_transformation": site_transformation or None,
     }
+
+
+# a database id in a path (a positive 32-bit integer)
+ID_MAX = 2**31 - 1
+Id = Annotated[int, Path(ge=1, le=ID_MAX)]
+# an optional id in a query (a filter)
+IdQ = Annotated[int | None, Query(ge=1, le=ID_MAX)]
+
+# PTZ readings in the camera's own units (raw, before the calibration maps them to angles)
+PAN_MAX = 3600.0
+TILT_MAX = 360.0
+ZOOM_MAX = 1e4
+
+
+class Ptz(In):
+    """A PTZ reading in the camera's own units."""
+
+    pan: float = Field(ge=-PAN_MAX, le=PAN_MAX)
+    tilt: float = Field(ge=-TILT_MAX, le=TILT_MAX)
+    zoom: Real = Field(gt=0, le=ZOOM_MAX)
+
+
+PanQ = Annotated[float, Query(ge=-PAN_MAX, le=PAN_MAX)]
+TiltQ = Annotated[float, Query(ge=-TILT_MAX, le=TILT_MAX)]
+ZoomQ = Annotated[Real, Query(gt=0, le=ZOOM_MAX)]
+PanForm = Annotated[float, Form(ge=-PAN_MAX, le=PAN_MAX)]
+TiltForm = Annotated[float, Form(ge=-TILT_MAX, le=TILT_MAX)]
+ZoomForm = Annotated[Real, Form(gt=0, le=ZOOM_MAX)]
+
+
+class Page:
+    """Cursor and limit query parameters of a list."""
+
+    def __init__(
+        self,
+        request: Request,
+        cursor: Annotated[str | None, Query(max_length=200)] = None,
+        limit: Annotated[int, Query(ge=1, le=500)] = 100,
+    ) -> None:
+        self.cursor = cursor
+        self.limit = min(limit, get_settings(request).max_page_size)
+
+
+Paging = Annotated[Page, Depends()]

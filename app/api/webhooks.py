@@ -8,7 +8,8 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Depends, Path, Response
 from pydantic import Field
 
-from app.api.deps import DB, Admin, Paging, get_settings
+from app.api.deps import DB, Admin, get_settings
+from app.api.params import Paging
 from app.api.schemas import In, Out
 from app.config import Settings
 from app.services import outbox

@@ -9,9 +9,9 @@ from fastapi import APIRouter, Path
 from fastapi.responses import Response
 from pydantic import Field
 
-from app.api.deps import DB, Admin, Paging, Reader
+from app.api.deps import DB, Admin, Reader
 from app.api.mines import Geometry
-from app.api.params import DatumFields, DatumTransformationOut
+from app.api.params import DatumFields, DatumTransformationOut, Paging
 from app.api.schemas import ListOf, Out
 from app.services import mines as zone_service
 

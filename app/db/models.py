@@ -246,7 +246,7 @@ class CameraCalibration(Base):
     version: Mapped[int] = mapped_column(Integer)
     intrinsics: Mapped[dict[str, Any]] = mapped_column(JSON)
     mount: Mapped[dict[str, Any]] = mapped_column(JSON)
-    refraction_k: Mapped[float] = mapped_column(Float, default=0.13)
+    refraction_k: Mapped[float] = mapped_column(Float)
     pixel_sigma_px: Mapped[float] = mapped_column(Float, default=1.0)
     calibration_sigma_deg: Mapped[float] = mapped_column(Float, default=0.05)
     method: Mapped[str] = mapped_column(String(32), default="manual")
@@ -259,6 +259,8 @@ class CameraCalibration(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
 
 
+from app.db import alarm_models as _alarm_models  # noqa: E402,F401  (registers the tables)
+from app.db import detection_models as _detection_models  # noqa: E402,F401
 from app.db import event_models as _event_models  # noqa: E402,F401
-from app.db import ingest_models as _ingest_models  # noqa: E402,F401  (registers the tables)
+from app.db import frame_models as _frame_models  # noqa: E402,F401
 from app.db import webhook_models as _webhook_models  # noqa: E402,F401

@@ -14,10 +14,10 @@ from app.demo.scenario import CameraSpec, Machine, Preset, aim, lonlat, utm
 from app.demo.terrain import Terrain
 from app.geo.camera import CameraModel, Intrinsics, Mount
 from app.geo.dem import DemGrid, prepare_dem
-from app.geo.local import LocalFrame
+from app.geo.georef import Site, project
+from app.geo.local import REFRACTION_K, LocalFrame
 from app.geo.raycast import LOCATED
 from app.geo.raycast import Terrain as CastTerrain
-from app.geo.spatial import Site, project
 
 SUN = np.array([0.55, -0.45, 0.70])  # from the south-east, 45° up
 SUN = SUN / np.linalg.norm(SUN)
@@ -95,7 +95,9 @@ def view(world: World, spec: CameraSpec, preset: Preset, max_range_m: float = 80
     """The site and camera model of a camera at a preset."""
     lon, lat = lonlat(spec.e, spec.n)
     frame = LocalFrame.build(world.grid, lat, lon, max_range_m)
-    site = Site(world.cast, frame, camera_height(world, spec), 0.13, max_range_m=max_range_m)
+    site = Site(
+        world.cast, frame, camera_height(world, spec), REFRACTION_K, max_range_m=max_range_m
+    )
     model = CameraModel.at_ptz(
         intrinsics(spec), Mount(), preset.pan, preset.tilt, preset.zoom, spec.width, spec.height
     )

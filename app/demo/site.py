@@ -8,6 +8,7 @@ import httpx
 
 from app.demo.render import World
 from app.demo.scenario import CAMERAS, MINES, ZONE, lonlat
+from app.geo.local import REFRACTION_K
 
 DEM_NAME = "Demo terrain (procedural)"
 
@@ -93,7 +94,7 @@ def ensure_site(c: httpx.Client, world: World) -> SiteIds:
                         "cy": (spec.height - 1) / 2,
                         "dist": [0, 0, 0, 0, 0],
                     },
-                    "refraction_k": 0.13,
+                    "refraction_k": REFRACTION_K,
                     "pixel_sigma_px": 1.0,
                     "calibration_sigma_deg": 0.02,
                 },

@@ -205,8 +205,14 @@ class DatumLink:
         if self.via:
             raise GeoError("a link already converts from another CRS", "crs")
         return DatumLink(
-            crs, self.method, self.description, self.accuracy_m, self.definition, self.note,
-            self.site, via,
+            crs,
+            self.method,
+            self.description,
+            self.accuracy_m,
+            self.definition,
+            self.note,
+            self.site,
+            via,
         )
 
     def record(self) -> dict[str, Any]:
@@ -472,9 +478,13 @@ def _bound_link(
             return link_for(source, xa, ya, None, max_error_m, field)
         except GeoError:
             ell = source.ellipsoid
-            geocentric = ell is not None and abs(ell.semi_major_metre - 6378137.0) < 0.01 and (
-                abs(ell.inverse_flattening - 298.257222101) < 1e-6
-                or abs(ell.inverse_flattening - 298.257223563) < 1e-6
+            geocentric = (
+                ell is not None
+                and abs(ell.semi_major_metre - 6378137.0) < 0.01
+                and (
+                    abs(ell.inverse_flattening - 298.257222101) < 1e-6
+                    or abs(ell.inverse_flattening - 298.257223563) < 1e-6
+                )
             )
             if not geocentric:
                 raise

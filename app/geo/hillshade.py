@@ -53,9 +53,7 @@ def hillshade_png(grid: DemGrid, max_px: int = 2048) -> tuple[bytes, list[float]
     h = grid.heights.astype(np.float64)
     out = np.stack(
         [
-            map_coordinates(band, [row, col], order=1, mode="constant", cval=np.nan).reshape(
-                dh, dw
-            )
+            map_coordinates(band, [row, col], order=1, mode="constant", cval=np.nan).reshape(dh, dw)
             for band in (s, h)
         ]
     )

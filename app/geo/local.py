@@ -25,6 +25,8 @@ from app.geo.datums import DatumLink
 from app.geo.dem import DemGrid
 
 EARTH_RADIUS_M = 6_371_000.0
+# the default coefficient of atmospheric refraction (DESIGN.md §5)
+REFRACTION_K = 0.13
 
 
 def curvature_coefficient(k: float) -> float:

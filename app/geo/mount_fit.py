@@ -46,9 +46,9 @@ from scipy.optimize import least_squares
 
 from app.geo.camera import CameraModel, Intrinsics, Mount, rotation
 from app.geo.errors import GeoError
+from app.geo.georef import Site
 from app.geo.local import LocalFrame, curvature_coefficient, ground_scale
 from app.geo.raycast import LOCATED, STATUS_NAMES, surface_height
-from app.geo.spatial import Site
 
 FREE_CHOICES = (
     "azimuth_offset",

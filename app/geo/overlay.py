@@ -9,8 +9,8 @@ import numpy as np
 from pyproj import Geod
 
 from app.geo.camera import CameraModel
+from app.geo.georef import Site, project
 from app.geo.raycast import LOCATED
-from app.geo.spatial import Site, project
 
 _GEOD = Geod(ellps="WGS84")
 

@@ -25,7 +25,13 @@ import numba
 import numpy as np
 
 from app.geo.dem import DemGrid
-from app.geo.local import EARTH_RADIUS_M, LocalFrame, curvature_coefficient, ground_scale
+from app.geo.local import (
+    EARTH_RADIUS_M,
+    REFRACTION_K,
+    LocalFrame,
+    curvature_coefficient,
+    ground_scale,
+)
 
 LOCATED, SKY, OUT_OF_DEM, NO_DATA, BELOW_TERRAIN = 0, 1, 2, 3, 4
 STATUS_NAMES = ("located", "sky", "out_of_dem", "no_data", "below_terrain")
@@ -416,7 +422,7 @@ def cast_rays(
     frame: LocalFrame,
     camera_h: float,
     dirs: np.ndarray,
-    refraction_k: float = 0.13,
+    refraction_k: float = REFRACTION_K,
     min_range_m: float = 2.0,
     max_range_m: float | np.ndarray = 20_000.0,
 ) -> CastResult:

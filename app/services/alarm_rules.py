@@ -24,10 +24,12 @@ from sqlalchemy import and_, select, update
 from sqlalchemy.orm import Session
 
 from app.db import audit
-from app.db.ingest_models import Alarm, Detection, Frame, Track
+from app.db.alarm_models import Alarm
+from app.db.detection_models import Detection, Track
+from app.db.frame_models import Frame
 from app.db.models import Mine
-from app.geo.relations import ALARMING
-from app.geo.spatial import Site
+from app.geo.georef import Site
+from app.rules.relations import ALARMING
 from app.services import events, outbox
 from app.services.det_rows import DetRow, insert_rows
 from app.services.frames import nearest_frame

@@ -13,7 +13,8 @@ from sqlalchemy import Select, select
 from sqlalchemy.orm import Session
 
 from app.db import audit
-from app.db.ingest_models import Alarm, Detection
+from app.db.alarm_models import Alarm
+from app.db.detection_models import Detection
 from app.db.models import AuditEntry
 from app.db.pagination import paginate
 from app.errors import ConflictError, NotFoundError

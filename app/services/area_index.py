@@ -21,9 +21,9 @@ from sqlalchemy.orm import Session
 
 from app.db.models import Camera, Mine, RestrictedZone
 from app.geo.antimeridian import joined_rings
+from app.geo.georef import Site
 from app.geo.pnpoly import Rings
-from app.geo.relations import Area
-from app.geo.spatial import Site
+from app.rules.relations import Area
 
 _lock = threading.Lock()
 _tables: dict[str, Any] = {}

@@ -10,9 +10,9 @@ from sqlalchemy.orm import Session
 
 from app.db.models import CameraCalibration
 from app.errors import InvalidError
-from app.geo.spatial import locate
+from app.geo.georef import locate
 from app.services import calibrations as cal_service
-from app.services.spatial import view
+from app.services.views import view
 
 GRID = (7, 5)
 _FIELDS = ("refraction_k", "pixel_sigma_px", "calibration_sigma_deg", "position", "method")

@@ -20,7 +20,7 @@ from sqlalchemy.dialects import postgresql
 from sqlalchemy.orm import Session
 
 from app.db.base import utcnow
-from app.db.ingest_models import Detection
+from app.db.detection_models import Detection
 
 
 @dataclass

@@ -7,12 +7,13 @@ import cv2
 import numpy as np
 from sqlalchemy.orm import Session
 
-from app.db.ingest_models import Detection, Frame
+from app.db.detection_models import Detection
+from app.db.frame_models import Frame
 from app.errors import ConflictError, NotFoundError
 from app.geo import images
 from app.geo.errors import GeoError
 from app.services.alarms import get_alarm
-from app.services.spatial import overlay_items, view
+from app.services.views import overlay_items, view
 
 COLORS = {  # BGR
     "licensed_area": (60, 200, 60),

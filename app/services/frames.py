@@ -8,7 +8,7 @@ from datetime import UTC, datetime, timedelta
 from sqlalchemy import Select, and_, delete, select
 from sqlalchemy.orm import Session
 
-from app.db.ingest_models import Frame
+from app.db.frame_models import Frame
 from app.db.models import Camera
 from app.errors import InvalidError, NotFoundError
 from app.geo import images

@@ -13,18 +13,20 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 from sqlalchemy.orm.attributes import flag_modified
 
-from app.db.ingest_models import Alarm, Detection, Frame, IdempotencyRecord, Track
+from app.db.alarm_models import Alarm
+from app.db.detection_models import Detection, IdempotencyRecord, Track
+from app.db.frame_models import Frame
 from app.db.pagination import paginate
 from app.errors import ConflictError, InvalidError
-from app.geo.relations import Verdict, classify
-from app.geo.spatial import Located, locate
+from app.geo.georef import Located, locate
+from app.rules.relations import Verdict, classify
 from app.services import events
 from app.services.alarm_rules import Rules, RuleState, Want, apply, end_stale, resolve_tracks
 from app.services.area_index import areas_near, mine_rules
 from app.services.auth import Principal
 from app.services.camera_cache import CameraState, camera_state
 from app.services.det_rows import DetRow, insert_rows
-from app.services.spatial import View, view_of
+from app.services.views import View, view_of
 
 TRACK_STATE = (
     "last_seen_at",

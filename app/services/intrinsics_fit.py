@@ -19,7 +19,7 @@ from app.geo.patterns import Found, PatternSpec, find_pattern
 from app.geo.zhang import ZhangFlags, ZhangResult, calibrate, scale_to
 from app.services import calibrations as cal_service
 from app.services.cameras import get_camera
-from app.services.spatial import geo_error
+from app.services.views import geo_error
 
 MAX_IMAGES = 200
 MAX_PIXELS = 50_000_000  # per image, as its header declares (PITWATCH_MAX_IMAGE_PIXELS)

@@ -10,7 +10,7 @@ from typing import Any
 from sqlalchemy import event, select
 from sqlalchemy.orm import Session
 
-from app.db.ingest_models import Alarm
+from app.db.alarm_models import Alarm
 from app.db.models import Camera, Mine
 from app.db.webhook_models import OutboxMessage, WebhookEndpoint
 

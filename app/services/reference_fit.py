@@ -19,7 +19,7 @@ from app.geo.mount_fit import Problem, RefPoints, fit
 from app.services import calibrations as cal_service
 from app.services.cameras import get_camera
 from app.services.datums import max_error_m, site_from_request
-from app.services.spatial import geo_error, site_for
+from app.services.views import geo_error, site_for
 
 DEFAULT_HFOV_DEG = 60.0
 

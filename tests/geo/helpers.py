@@ -10,9 +10,9 @@ from pyproj import CRS
 
 from app.geo.crs import WGS84, transformer, utm_crs_for
 from app.geo.dem import DemGrid
+from app.geo.georef import Site
 from app.geo.local import LocalFrame
 from app.geo.raycast import Terrain
-from app.geo.spatial import Site
 
 
 def synthetic_grid(

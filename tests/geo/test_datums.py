@@ -20,9 +20,9 @@ from pyproj import CRS, Geod, Transformer
 from app.geo.datums import SiteTransformation, link_for
 from app.geo.dem import DemGrid, outline
 from app.geo.errors import GeoError
+from app.geo.georef import Site
 from app.geo.local import LocalFrame
 from app.geo.raycast import LOCATED, Terrain
-from app.geo.spatial import Site
 from tests.conftest import DEMS
 from tests.geo.reference import bilinear, ecef_ray_hits
 

@@ -13,8 +13,8 @@ from pyproj import Transformer
 from app.geo.camera import CameraModel, Intrinsics, Mount
 from app.geo.dem import prepare_dem
 from app.geo.errors import GeoError
+from app.geo.georef import Site, locate
 from app.geo.mount_fit import GROUND_CLEARANCE_M, Problem, RefPoints, fit
-from app.geo.spatial import Site, locate
 from tests.conftest import DEMS, SHARED
 from tests.geo.helpers import site_for, synthetic_grid
 

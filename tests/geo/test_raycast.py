@@ -10,6 +10,7 @@ from scipy.optimize import brentq
 
 from app.geo.camera import CameraModel, Intrinsics, Mount
 from app.geo.dem import prepare_dem
+from app.geo.georef import locate, project
 from app.geo.local import EARTH_RADIUS_M, ground_scale
 from app.geo.raycast import (
     BELOW_TERRAIN,
@@ -20,10 +21,9 @@ from app.geo.raycast import (
     STATUS_NAMES,
     cast_rays,
 )
-from app.geo.raymarch import march_numpy, march_reference
-from app.geo.spatial import locate, project
 from tests.conftest import DEMS
 from tests.geo.helpers import site_for, synthetic_grid
+from tests.reference.raymarch import march_numpy, march_reference
 
 LON, LAT = 114.3, 25.8
 

@@ -9,8 +9,8 @@ import pytest
 
 from app.geo.camera import CameraModel, Intrinsics, Mount
 from app.geo.dem import prepare_dem
+from app.geo.georef import Sigmas, locate
 from app.geo.overlay import footprint, horizon, polygon_overlay, skyline
-from app.geo.spatial import Sigmas, locate
 from tests.conftest import DEMS
 from tests.geo.helpers import site_for, synthetic_grid
 

@@ -7,7 +7,7 @@ from datetime import date
 import numpy as np
 
 from app.geo.pnpoly import Rings
-from app.geo.relations import Area, classify
+from app.rules.relations import Area, classify
 
 MINING = frozenset({"excavator", "bulldozer"})
 DAY = date(2026, 6, 1)

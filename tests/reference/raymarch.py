@@ -12,7 +12,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from app.geo.local import EARTH_RADIUS_M, LocalFrame, curvature_coefficient
+from app.geo.local import EARTH_RADIUS_M, REFRACTION_K, LocalFrame, curvature_coefficient
 from app.geo.raycast import (
     BELOW_TERRAIN,
     LOCATED,
@@ -92,7 +92,7 @@ def march_reference(
     frame: LocalFrame,
     camera_h: float,
     dirs: np.ndarray,
-    k: float = 0.13,
+    k: float = REFRACTION_K,
     min_range: float = 2.0,
     max_range: float = 20_000.0,
     step_cells: float = 0.05,
@@ -125,7 +125,7 @@ def march_numpy(
     frame: LocalFrame,
     camera_h: float,
     dirs: np.ndarray,
-    k: float = 0.13,
+    k: float = REFRACTION_K,
     min_range: float = 2.0,
     max_range: float = 20_000.0,
     bisections: int = 30,
@@ -242,7 +242,7 @@ def surface_gap(
     camera_h: float,
     dirs: np.ndarray,
     distance: np.ndarray,
-    k: float = 0.13,
+    k: float = REFRACTION_K,
 ) -> np.ndarray:
     """Terrain minus ray height at a horizontal distance along each ray (0 on the surface)."""
     ue, un, s = _split(np.asarray(dirs, float))

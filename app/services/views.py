@@ -16,10 +16,10 @@ from app.errors import ConflictError, InvalidError, loc_of
 from app.geo.antimeridian import joined_rings
 from app.geo.camera import CameraModel
 from app.geo.errors import GeoError
-from app.geo.local import LocalFrame
+from app.geo.georef import Sigmas, Site, check_pixels, locate, project
+from app.geo.local import REFRACTION_K, LocalFrame
 from app.geo.overlay import footprint, horizon, polygon_overlay, skyline
 from app.geo.raycast import Terrain
-from app.geo.spatial import Sigmas, Site, check_pixels, locate, project
 from app.services import dem_cache
 from app.services.calibrations import active_calibration, to_models
 from app.services.cameras import get_camera
@@ -68,7 +68,7 @@ def site_for(
     dem = dem or session.get(Dem, cam.dem_id)
     assert dem is not None
     lat, lon, height = camera_position(cam, cal)
-    k = cal.refraction_k if cal is not None else 0.13
+    k = cal.refraction_k if cal is not None else REFRACTION_K
     key = (cam.id, lat, lon, height, cam.max_range_m, dem.sha256, k)
     with _lock:
         if key in _sites:

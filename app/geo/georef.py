@@ -9,7 +9,7 @@ import numpy as np
 
 from app.geo.camera import CameraModel
 from app.geo.errors import GeoError
-from app.geo.local import LocalFrame, curvature_coefficient, ground_scale
+from app.geo.local import REFRACTION_K, LocalFrame, curvature_coefficient, ground_scale
 from app.geo.raycast import BELOW_TERRAIN, LOCATED, STATUS_NAMES, CastResult, Terrain, cast_rays
 
 
@@ -29,7 +29,7 @@ class Site:
     terrain: Terrain
     frame: LocalFrame
     camera_h: float
-    refraction_k: float = 0.13
+    refraction_k: float = REFRACTION_K
     min_range_m: float = 2.0
     max_range_m: float = 20_000.0
     grazing_deg: float = 2.5

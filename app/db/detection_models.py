@@ -1,5 +1,4 @@
-"""Models of what detector clients send and what PitWatch makes of it: frames,
-detections, equipment tracks, alarms, and idempotency records."""
+"""Detections, equipment tracks and idempotency records of detector clients."""
 
 from __future__ import annotations
 
@@ -10,9 +9,7 @@ from sqlalchemy import (
     JSON,
     Float,
     ForeignKey,
-    Index,
     Integer,
-    LargeBinary,
     String,
     Text,
     UniqueConstraint,
@@ -20,26 +17,6 @@ from sqlalchemy import (
 from sqlalchemy.orm import Mapped, mapped_column
 
 from app.db.base import Base, UTCDateTime, utcnow
-
-
-class Frame(Base):
-    """A camera picture (JPEG) with the PTZ state it was taken at."""
-
-    __tablename__ = "frames"
-    __table_args__ = (Index("ix_frames_camera_captured", "camera_id", "captured_at"),)
-
-    id: Mapped[str] = mapped_column(String(32), primary_key=True)
-    camera_id: Mapped[int] = mapped_column(ForeignKey("cameras.id", ondelete="CASCADE"))
-    captured_at: Mapped[datetime] = mapped_column(UTCDateTime())
-    pan: Mapped[float] = mapped_column(Float)
-    tilt: Mapped[float] = mapped_column(Float)
-    zoom: Mapped[float] = mapped_column(Float)
-    width: Mapped[int] = mapped_column(Integer)
-    height: Mapped[int] = mapped_column(Integer)
-    bytes: Mapped[int] = mapped_column(Integer)
-    jpeg: Mapped[bytes] = mapped_column(LargeBinary, deferred=True)
-    is_evidence: Mapped[bool] = mapped_column(default=False)
-    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
 
 
 class Track(Base):
@@ -60,46 +37,6 @@ class Track(Base):
     streak_key: Mapped[str | None] = mapped_column(String(64))  # "kind:mine:zone"
     streak_count: Mapped[int] = mapped_column(Integer, default=0)
     streak_started_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
-
-
-class Alarm(Base):
-    """One alarm episode of a (track, kind, mine or zone)."""
-
-    __tablename__ = "alarms"
-    __table_args__ = (Index("ix_alarms_track_kind", "track_id", "kind"),)
-
-    id: Mapped[int] = mapped_column(primary_key=True)
-    kind: Mapped[str] = mapped_column(String(24), index=True)
-    status: Mapped[str] = mapped_column(String(16), default="open", index=True)
-    mine_id: Mapped[int | None] = mapped_column(
-        ForeignKey("mines.id", ondelete="SET NULL"), index=True
-    )
-    zone_id: Mapped[int | None] = mapped_column(
-        ForeignKey("restricted_zones.id", ondelete="SET NULL")
-    )
-    camera_id: Mapped[int] = mapped_column(ForeignKey("cameras.id", ondelete="CASCADE"), index=True)
-    track_id: Mapped[int] = mapped_column(ForeignKey("tracks.id", ondelete="CASCADE"))
-    opened_at: Mapped[datetime] = mapped_column(UTCDateTime(), index=True)
-    last_seen_at: Mapped[datetime] = mapped_column(UTCDateTime())
-    ended_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
-    end_reason: Mapped[str | None] = mapped_column(String(32))
-    detection_count: Mapped[int] = mapped_column(Integer, default=0)
-    latitude: Mapped[float] = mapped_column(Float)
-    longitude: Mapped[float] = mapped_column(Float)
-    uncertainty: Mapped[dict[str, Any] | None] = mapped_column(JSON)
-    max_distance_outside_m: Mapped[float | None] = mapped_column(Float)
-    opening_detection_id: Mapped[int | None] = mapped_column(Integer)
-    evidence_frame_id: Mapped[str | None] = mapped_column(
-        ForeignKey("frames.id", ondelete="SET NULL")
-    )
-    acknowledged_by: Mapped[str | None] = mapped_column(String(160))
-    acknowledged_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
-    resolved_by: Mapped[str | None] = mapped_column(String(160))
-    resolved_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
-    disposition: Mapped[str | None] = mapped_column(String(16))
-    note: Mapped[str] = mapped_column(Text, default="")
-    last_webhook_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
-    updated_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow, onupdate=utcnow)
 
 
 class Detection(Base):

@@ -1,0 +1,137 @@
+"""The rules' vocabulary, declared once: relations, alarm kinds, statuses, dispositions,
+episode end reasons and event types (DESIGN.md §6 and §9).
+
+The API's Literal types, the database's stored strings and the browser's labels all come
+from here (the dashboard reads `vocabulary()` from GET /api/v1/vocabulary).
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from typing import Any, Literal
+
+
+class Relation(StrEnum):
+    """How a detection relates to the licences and zones (DESIGN.md §6)."""
+
+    INSIDE = "inside"
+    NEAR_BOUNDARY = "near_boundary"
+    EXPIRED_LICENCE = "expired_licence"
+    CROSS_BORDER = "cross_border"
+    ILLEGAL_MINING = "illegal_mining"
+    RESTRICTED_ZONE = "restricted_zone"
+    UNCERTAIN = "uncertain"
+    IGNORED = "ignored"
+    UNLOCATED = "unlocated"
+
+
+class AlarmKind(StrEnum):
+    """The relations that raise an alarm (a subset of Relation, same spelling)."""
+
+    CROSS_BORDER = "cross_border"
+    ILLEGAL_MINING = "illegal_mining"
+    EXPIRED_LICENCE = "expired_licence"
+    RESTRICTED_ZONE = "restricted_zone"
+    NEAR_BOUNDARY = "near_boundary"
+
+
+class AlarmStatus(StrEnum):
+    """Where an alarm is in its life: open → acknowledged → resolved."""
+
+    OPEN = "open"
+    ACKNOWLEDGED = "acknowledged"
+    RESOLVED = "resolved"
+
+
+class Disposition(StrEnum):
+    """How a resolved alarm was judged."""
+
+    CONFIRMED = "confirmed"
+    FALSE_POSITIVE = "false_positive"
+
+
+class EndReason(StrEnum):
+    """Why an alarm episode ended (besides a different alarming relation, named by kind)."""
+
+    UNSEEN = "unseen"
+    BACK_INSIDE = "back_inside"
+
+
+class EventType(StrEnum):
+    """Live events (GET /events) and webhook event types."""
+
+    ALARM_RAISED = "alarm.raised"
+    ALARM_UPDATED = "alarm.updated"
+    ALARM_ACKNOWLEDGED = "alarm.acknowledged"
+    ALARM_RESOLVED = "alarm.resolved"
+    DETECTION_LOCATED = "detection.located"
+    CAMERA_FRAME = "camera.frame"
+    CAMERA_OFFLINE = "camera.offline"
+
+
+ALARMING: frozenset[str] = frozenset(AlarmKind)
+# what a webhook endpoint may subscribe to (live-only events are not delivered)
+WEBHOOK_EVENTS: tuple[str, ...] = (
+    EventType.ALARM_RAISED,
+    EventType.ALARM_UPDATED,
+    EventType.ALARM_ACKNOWLEDGED,
+    EventType.ALARM_RESOLVED,
+    EventType.CAMERA_OFFLINE,
+)
+
+# Literal types for the API's schemas (pydantic needs literal values, checked equal below)
+RelationName = Literal[
+    "inside",
+    "near_boundary",
+    "expired_licence",
+    "cross_border",
+    "illegal_mining",
+    "restricted_zone",
+    "uncertain",
+    "ignored",
+    "unlocated",
+]
+AlarmKindName = Literal[
+    "cross_border", "illegal_mining", "expired_licence", "restricted_zone", "near_boundary"
+]
+AlarmStatusName = Literal["open", "acknowledged", "resolved"]
+DispositionName = Literal["confirmed", "false_positive"]
+WebhookEventName = Literal[
+    "alarm.raised", "alarm.updated", "alarm.acknowledged", "alarm.resolved", "camera.offline"
+]
+
+LABELS: dict[str, str] = {
+    Relation.INSIDE: "inside licence",
+    Relation.NEAR_BOUNDARY: "near boundary",
+    Relation.EXPIRED_LICENCE: "expired licence",
+    Relation.CROSS_BORDER: "cross-border",
+    Relation.ILLEGAL_MINING: "illegal mining",
+    Relation.RESTRICTED_ZONE: "restricted zone",
+    Relation.UNCERTAIN: "uncertain",
+    Relation.IGNORED: "ignored",
+    Relation.UNLOCATED: "unlocated",
+    AlarmStatus.OPEN: "open",
+    AlarmStatus.ACKNOWLEDGED: "acknowledged",
+    AlarmStatus.RESOLVED: "resolved",
+    Disposition.CONFIRMED: "confirmed",
+    Disposition.FALSE_POSITIVE: "false positive",
+    EndReason.UNSEEN: "not seen any more",
+    EndReason.BACK_INSIDE: "back inside",
+}
+
+
+def vocabulary() -> dict[str, Any]:
+    """Every term with its label, for clients (the dashboard builds its legends from it)."""
+
+    def terms(e: type[StrEnum]) -> list[dict[str, str]]:
+        return [{"value": m.value, "label": LABELS.get(m.value, m.value)} for m in e]
+
+    return {
+        "relations": terms(Relation),
+        "alarm_kinds": terms(AlarmKind),
+        "alarm_statuses": terms(AlarmStatus),
+        "dispositions": terms(Disposition),
+        "end_reasons": terms(EndReason),
+        "event_types": [m.value for m in EventType],
+        "webhook_events": list(WEBHOOK_EVENTS),
+    }
