@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import logging
 import os
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -24,8 +23,11 @@ from app.api import (
     dems,
     detections,
     errors,
+    frames,
     georef,
+    health,
     mines,
+    vocabulary,
     webhooks,
     zones,
 )
@@ -33,12 +35,10 @@ from app.api import events as events_api
 from app.api.limits import BodyLimitMiddleware
 from app.config import Settings, get_settings
 from app.db.engine import make_engine, make_session_factory
-from app.db.ready import RETRY_AFTER_S, DatabaseProbe
-from app.errors import UnavailableError
+from app.db.ready import DatabaseProbe
 from app.services import events, outbox
 from app.services.delivery import start_worker
 
-log = logging.getLogger("pitwatch")
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 
 
@@ -93,29 +93,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         calibrations,
         calibration_fits,
         georef,
+        frames,
         detections,
         alarms,
         events_api,
         webhooks,
+        vocabulary,
+        health,
     ):
         api.include_router(module.router)
-
-    @api.get("/health", tags=["health"])
-    def health() -> dict[str, str]:
-        """Liveness: the process answers (whatever the database does)."""
-        return {"status": "ok", "version": __version__}
-
-    probe = DatabaseProbe(settings.resolved_database_url(), timeout_s=3.0)
-
-    @api.get("/health/ready", tags=["health"], responses={503: {"description": "not ready"}})
-    def ready() -> dict[str, str]:
-        """Readiness: the database answers SELECT 1 within 3 s; 503 with Retry-After if not."""
-        problem = probe.problem()
-        if problem is not None:
-            log.warning("not ready: database at %s: %s", probe.where, problem)
-            raise UnavailableError("the database is not reachable", RETRY_AFTER_S)
-        return {"status": "ok", "database": "ok", "version": __version__}
-
+    app.state.db_probe = DatabaseProbe(settings.resolved_database_url(), timeout_s=3.0)
     app.include_router(api)
     if STATIC_DIR.is_dir():
         app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")

@@ -57,6 +57,9 @@ def test_every_relation_of_design_6(client: TestClient) -> None:
     assert "only counts in restricted zones" in truck["reason"]
     for x in d:
         assert x["uncertainty"]["semi_major_m"] > 0 and x["track_id"] is not None
+        # DESIGN.md §9 name, and the old one as its deprecated alias for one release
+        assert x["boundary_distance_m"] == x["distance_to_boundary_m"]
+        assert x["range_m"] > 1000
         assert abs(x["latitude"] - 46.43) < 0.02 and abs(x["longitude"] - 8.05) < 0.03
     assert len({x["track_id"] for x in d}) == 7
     # the ground points land where they were projected from
@@ -113,7 +116,7 @@ def test_unlocated_detections_are_kept_with_the_reason(client: TestClient) -> No
     )
     assert r.status_code == 201, r.text
     d = r.json()["detections"][0]
-    assert d["status"] == "unlocated" and d["reason"] == "the camera has no calibration"
+    assert d["status"] == "unlocated" and "has no calibration" in d["reason"]
     zoom = client.post(
         "/api/v1/detections",
         headers=ADMIN,

@@ -113,6 +113,9 @@ def test_locate_project_footprint_overlay(client: TestClient) -> None:
     hit, sky = r.json()["results"]
     assert hit["status"] == "located" and 2000 < hit["distance_m"] < 4000
     assert hit["range_m"] > hit["distance_m"] and hit["grazing"] is False
+    # slant range, horizontal distance, and the old name as its deprecated alias
+    assert hit["ground_distance_m"] == hit["distance_m"] < hit["range_m"]
+    assert sky["ground_distance_m"] is None and sky["range_m"] is None
     assert hit["uncertainty"]["semi_major_m"] > hit["uncertainty"]["semi_minor_m"] > 0
     assert 8.0 < hit["longitude"] < 8.0937 and sky["status"] == "sky" and sky["latitude"] is None
     back = client.post(

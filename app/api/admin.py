@@ -3,18 +3,17 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Any
+from typing import Any
 
-from fastapi import APIRouter, Path
+from fastapi import APIRouter
 from pydantic import Field
 
 from app.api.deps import DB, Admin
-from app.api.params import Paging
+from app.api.params import Id, Paging
 from app.api.schemas import In, ListOf, Out
 from app.services import auth as auth_service
 
 router = APIRouter(tags=["administration"])
-Id = Annotated[int, Path(ge=1, le=2**31 - 1)]
 
 
 class UserIn(In):

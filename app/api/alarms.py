@@ -2,32 +2,30 @@
 
 from __future__ import annotations
 
-from datetime import datetime
+from datetime import date, datetime
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Depends, Path, Query
+from fastapi import APIRouter, Depends, Query
 from fastapi.responses import JSONResponse, Response
 from pydantic import Field
 
 from app.api.deps import DB, Operator, Reader
-from app.api.params import Bound, Paging
-from app.api.schemas import In, Out
+from app.api.params import Bound, Id, IdQ, Paging
+from app.api.schemas import DetectionOut, In, Out, Uncertainty
+from app.rules.kinds import AlarmKindName, AlarmStatusName, DispositionName
 from app.services import alarms as alarm_service
 from app.services import evidence
 
 router = APIRouter(tags=["alarms"])
-Id = Annotated[int, Path(ge=1, le=2**31 - 1)]
-Kind = Literal[
-    "cross_border", "illegal_mining", "expired_licence", "restricted_zone", "near_boundary"
-]
+Kind = AlarmKindName
 
 
 class AlarmOut(Out):
     """An alarm episode."""
 
     id: int
-    kind: str
-    status: str
+    kind: AlarmKindName
+    status: AlarmStatusName
     mine_id: int | None
     zone_id: int | None
     camera_id: int
@@ -35,46 +33,25 @@ class AlarmOut(Out):
     opened_at: datetime
     last_seen_at: datetime
     ended_at: datetime | None
-    end_reason: str | None
+    end_reason: str | None = Field(
+        description="why the episode ended: an end reason of GET /vocabulary, or the kind "
+        "of the alarming relation that followed"
+    )
     detection_count: int
     latitude: float
     longitude: float
-    uncertainty: dict[str, Any] | None
+    uncertainty: Uncertainty | None
     max_distance_outside_m: float | None
     evidence_frame_id: str | None
     acknowledged_by: str | None
     acknowledged_at: datetime | None
     resolved_by: str | None
     resolved_at: datetime | None
-    disposition: str | None
+    disposition: DispositionName | None
     note: str
 
 
-class DetectionOut(Out):
-    """A stored detection."""
-
-    id: int
-    captured_at: datetime
-    cls: str = Field(serialization_alias="class")
-    confidence: float | None
-    bbox: list[float]
-    status: str
-    reason: str | None
-    latitude: float | None
-    longitude: float | None
-    relation: str
-    mine_id: int | None
-    distance_m: float | None
-    p_outside: float | None
-    uncertainty: dict[str, Any] | None
-    frame_id: str | None
-    camera_id: int
-    track_id: int | None
-    alarm_id: int | None
-    zone_id: int | None
-
-
-class AuditOut(Out):
+class AlarmAuditOut(Out):
     """One step of an alarm's audit trail."""
 
     at: datetime
@@ -83,13 +60,21 @@ class AuditOut(Out):
     details: dict[str, Any]
 
 
+class TrackPath(Out):
+    """The positions of the alarm's track as a GeoJSON LineString, with their times."""
+
+    type: Literal["LineString"]
+    coordinates: list[list[float]] = Field(description="[longitude, latitude] per position")
+    times: list[str] = Field(description="ISO 8601 capture time per position")
+
+
 class AlarmDetail(Out):
     """An alarm with its detections, track path and audit trail."""
 
     alarm: AlarmOut
     detections: list[DetectionOut]
-    track_path: dict[str, Any]
-    audit: list[AuditOut]
+    track_path: TrackPath
+    audit: list[AlarmAuditOut]
     evidence_url: str | None
 
 
@@ -100,11 +85,89 @@ class AlarmList(Out):
     next_cursor: str | None
 
 
+class PointGeometry(Out):
+    """A GeoJSON Point."""
+
+    type: Literal["Point"]
+    coordinates: list[float] = Field(min_length=2, max_length=3, description="[lon, lat]")
+
+
+class AlarmProperties(Out):
+    """The exported fields of an alarm (its position is the feature's geometry)."""
+
+    id: int
+    kind: AlarmKindName
+    status: AlarmStatusName
+    mine_id: int | None
+    zone_id: int | None
+    camera_id: int
+    track_id: int
+    opened_at: datetime
+    last_seen_at: datetime
+    ended_at: datetime | None
+    detection_count: int
+    max_distance_outside_m: float | None
+    acknowledged_by: str | None
+    resolved_by: str | None
+    disposition: DispositionName | None
+    note: str
+
+
+class AlarmFeature(Out):
+    """One alarm as a GeoJSON Feature."""
+
+    type: Literal["Feature"]
+    id: int
+    geometry: PointGeometry
+    properties: AlarmProperties
+
+
+class AlarmFeatureCollection(Out):
+    """Alarms as a GeoJSON FeatureCollection."""
+
+    type: Literal["FeatureCollection"]
+    features: list[AlarmFeature]
+
+
+class GeoJSONResponse(JSONResponse):
+    """JSON sent as application/geo+json."""
+
+    media_type = "application/geo+json"
+
+
+class MineSeries(Out):
+    """Alarms opened per day at one mine (null: not at a mine, e.g. illegal mining)."""
+
+    mine_id: int | None
+    counts: list[int] = Field(description="one count per day of `days`")
+    total: int
+
+
+class AlarmStats(Out):
+    """Alarms opened per mine per UTC day, zeros included."""
+
+    days: list[date]
+    series: list[MineSeries]
+
+
+class AckIn(In):
+    """An acknowledgement."""
+
+    note: str = Field(default="", max_length=4000)
+
+
+class ResolveIn(In):
+    """A resolution."""
+
+    disposition: DispositionName
+    note: str = Field(default="", max_length=4000)
+
+
 def alarm_filter(
-    status: Annotated[Literal["open", "acknowledged", "resolved"] | None, Query()] = None,
+    status: Annotated[AlarmStatusName | None, Query()] = None,
     kind: Annotated[Kind | None, Query()] = None,
-    mine_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
-    camera_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
+    mine_id: IdQ = None,
+    camera_id: IdQ = None,
     since: Annotated[Bound | None, Query(description="opened at or after")] = None,
     until: Annotated[Bound | None, Query(description="opened before")] = None,
 ) -> alarm_service.AlarmFilter:
@@ -122,7 +185,11 @@ def list_alarms(db: DB, _: Reader, f: Filter, page: Paging) -> dict[str, Any]:
     return {"items": items, "next_cursor": nxt}
 
 
-@router.get("/alarms/export.csv", response_class=Response)
+@router.get(
+    "/alarms/export.csv",
+    response_class=Response,
+    responses={200: {"content": {"text/csv": {}}, "description": "one alarm per row"}},
+)
 def export_csv(db: DB, _: Reader, f: Filter) -> Response:
     """The filtered alarms as CSV."""
     return Response(
@@ -132,12 +199,16 @@ def export_csv(db: DB, _: Reader, f: Filter) -> Response:
     )
 
 
-@router.get("/alarms/export.geojson")
-def export_geojson(db: DB, _: Reader, f: Filter) -> JSONResponse:
+@router.get(
+    "/alarms/export.geojson",
+    response_model=AlarmFeatureCollection,
+    response_class=GeoJSONResponse,
+)
+def export_geojson(db: DB, _: Reader, f: Filter) -> GeoJSONResponse:
     """The filtered alarms as a GeoJSON FeatureCollection."""
-    return JSONResponse(
+    # sent as built (FastAPI does not re-validate a Response; tests hold it to the model)
+    return GeoJSONResponse(
         alarm_service.export_geojson(db, f),
-        media_type="application/geo+json",
         headers={"Content-Disposition": 'attachment; filename="alarms.geojson"'},
     )
 
@@ -148,19 +219,6 @@ def get_alarm(alarm_id: Id, db: DB, _: Reader) -> dict[str, Any]:
     d = alarm_service.detail(db, alarm_id)
     url = f"/api/v1/alarms/{alarm_id}/evidence.jpg" if d["alarm"].evidence_frame_id else None
     return {**d, "evidence_url": url}
-
-
-class AckIn(In):
-    """An acknowledgement."""
-
-    note: str = Field(default="", max_length=4000)
-
-
-class ResolveIn(In):
-    """A resolution."""
-
-    disposition: Literal["confirmed", "false_positive"]
-    note: str = Field(default="", max_length=4000)
 
 
 @router.post("/alarms/{alarm_id}/acknowledge", response_model=AlarmOut)
@@ -179,13 +237,17 @@ def resolve(alarm_id: Id, body: ResolveIn, db: DB, who: Operator) -> Any:
     return a
 
 
-@router.get("/alarms/{alarm_id}/evidence.jpg", response_class=Response)
+@router.get(
+    "/alarms/{alarm_id}/evidence.jpg",
+    response_class=Response,
+    responses={200: {"content": {"image/jpeg": {}}, "description": "the annotated frame"}},
+)
 def evidence_jpg(alarm_id: Id, db: DB, _: Reader) -> Response:
     """The evidence frame with the boundary, the box, the class and the relation drawn."""
     return Response(evidence.render(db, alarm_id), media_type="image/jpeg")
 
 
-@router.get("/stats/alarms")
+@router.get("/stats/alarms", response_model=AlarmStats)
 def alarm_stats(
     db: DB, _: Reader, days: Annotated[int, Query(ge=1, le=366)] = 30
 ) -> dict[str, Any]:

@@ -105,7 +105,21 @@ def me(principal: Annotated[Principal, Depends(get_principal)]) -> MeOut:
     )
 
 
-@router.get("/ui-config")
+class TileLayer(Out):
+    """A base map tile layer."""
+
+    name: str
+    url: str = Field(description="an XYZ template, e.g. https://…/{z}/{x}/{y}.png")
+    attribution: str
+
+
+class UiConfig(Out):
+    """What the dashboard needs to know besides the API."""
+
+    tile_layers: list[TileLayer] = Field(description="besides the offline hillshade")
+
+
+@router.get("/ui-config", response_model=UiConfig)
 def ui_config(request: Request, _: Reader) -> dict[str, Any]:
     """What the dashboard needs to know: base map tile layers (besides the offline hillshade)."""
     return {"tile_layers": get_settings(request).tile_layer_list()}

@@ -4,13 +4,19 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Depends, File, Form, Path, UploadFile
+from fastapi import APIRouter, Depends, File, Form, UploadFile
 from pydantic import Field, model_validator
 
-from app.api.calibrations import CalibrationOut, IntrinsicsIn, MountIn
+from app.api.camera_schemas import (
+    CalibrationOut,
+    IntrinsicsIn,
+    IntrinsicsOut,
+    MountIn,
+    ZoomStopOut,
+)
 from app.api.deps import DB, Admin, get_settings
-from app.api.params import DatumFields, Real
-from app.api.schemas import In, Out
+from app.api.params import DatumFields, Id, Ptz, Real, ZoomForm
+from app.api.schemas import Out
 from app.config import Settings
 from app.geo.mount_fit import F_SCALE_PX_RANGE, FREE_CHOICES
 from app.geo.patterns import PatternSpec
@@ -18,7 +24,6 @@ from app.geo.zhang import ZhangFlags
 from app.services import intrinsics_fit, reference_fit
 
 router = APIRouter(prefix="/cameras/{camera_id}/calibrations", tags=["calibration"])
-Id = Annotated[int, Path(ge=1, le=2**31 - 1)]
 Pattern = Literal["chessboard", "circles", "acircles", "charuco"]
 Free = Literal[FREE_CHOICES]  # type: ignore[valid-type]
 
@@ -27,9 +32,9 @@ class IntrinsicsFitOut(Out):
     """The Zhang result, the zoom stop it gives, and the new version (unless a dry run)."""
 
     result: dict[str, Any]
-    stop: dict[str, Any]
-    intrinsics: dict[str, Any]
-    calibration: CalibrationOut | None
+    stop: ZoomStopOut  # type: ignore[valid-type]
+    intrinsics: IntrinsicsOut  # type: ignore[valid-type]
+    calibration: CalibrationOut | None  # type: ignore[valid-type]
     report_url: str | None = None
 
 
@@ -52,7 +57,7 @@ def fit_intrinsics(
     spacing_mm: Annotated[float, Form(gt=0, le=10_000)],
     marker_mm: Annotated[float | None, Form(gt=0, le=10_000)] = None,
     dictionary: Annotated[str, Form(max_length=40)] = "DICT_5X5_100",
-    zoom: Annotated[Real, Form(gt=0, le=1e4)] = 1.0,
+    zoom: ZoomForm = 1.0,
     fix_aspect_ratio: Annotated[bool, Form()] = False,
     fix_principal_point: Annotated[bool, Form()] = False,
     zero_tangent_dist: Annotated[bool, Form()] = False,
@@ -85,12 +90,9 @@ def fit_intrinsics(
     return {**out, "report_url": _report_url(camera_id, out["calibration"])}
 
 
-class ReferencePointIn(In):
+class ReferencePointIn(Ptz):
     """A pixel seen at a PTZ reading and the ground point it shows."""
 
-    pan: float = Field(ge=-3600, le=3600)
-    tilt: float = Field(ge=-360, le=360)
-    zoom: Real = Field(gt=0, le=1e4)
     u: float = Field(ge=-1e5, le=1e5)
     v: float = Field(ge=-1e5, le=1e5)
     latitude: float | None = Field(default=None, ge=-90, le=90)
@@ -128,8 +130,8 @@ class ReferenceFitIn(DatumFields):
     fit: list[Free] = Field(
         default_factory=lambda: ["azimuth_offset", "tilt_offset", "roll"], min_length=1
     )
-    intrinsics: IntrinsicsIn | None = None
-    initial_mount: MountIn | None = None
+    intrinsics: IntrinsicsIn | None = None  # type: ignore[valid-type]
+    initial_mount: MountIn | None = None  # type: ignore[valid-type]
     loss: Literal["linear", "soft_l1", "huber", "cauchy", "arctan"] = "soft_l1"
     f_scale_px: Real | None = Field(default=None, ge=F_SCALE_PX_RANGE[0], le=F_SCALE_PX_RANGE[1])
     save: bool = True
@@ -139,7 +141,7 @@ class ReferenceFitOut(Out):
     """The fit's figures and the new version (unless a dry run)."""
 
     fit: dict[str, Any]
-    calibration: CalibrationOut | None
+    calibration: CalibrationOut | None  # type: ignore[valid-type]
     report_url: str | None = None
 
 
@@ -148,7 +150,7 @@ def fit_reference_points(camera_id: Id, body: ReferenceFitIn, db: DB, who: Admin
     """Fit the mount (and optionally position, height, focal scale) to reference points."""
     data = body.model_dump()
     data["initial_mount"] = (
-        body.initial_mount.model_dump(exclude_unset=True) if body.initial_mount else None
+        body.initial_mount.model_dump(exclude_unset=True) if body.initial_mount else None  # type: ignore[attr-defined]
     )
     out = reference_fit.fit_and_store(db, camera_id, data, who.actor)
     db.commit()

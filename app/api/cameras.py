@@ -3,20 +3,18 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Any
+from typing import Any
 
-from fastapi import APIRouter, Path
+from fastapi import APIRouter
 from fastapi.responses import Response
 from pydantic import Field
 
 from app.api.deps import DB, Admin, Reader
-from app.api.params import Paging
+from app.api.params import DbId, Id, Paging
 from app.api.schemas import In, ListOf, Out
 from app.services import cameras as camera_service
 
 router = APIRouter(prefix="/cameras", tags=["cameras"])
-Id = Annotated[int, Path(ge=1, le=2**31 - 1)]
-DbId = Annotated[int, Field(ge=1, le=2**31 - 1)]
 
 
 class CameraIn(In):

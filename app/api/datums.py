@@ -5,17 +5,16 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Path
+from fastapi import APIRouter
 from fastapi.responses import Response
 from pydantic import Field
 
 from app.api.deps import DB, Admin, Reader
-from app.api.params import DatumFields, DatumTransformationOut, Paging
+from app.api.params import DatumFields, DatumTransformationOut, Id, Paging
 from app.api.schemas import In, ListOf, Out
 from app.services import datums as datum_service
 
 router = APIRouter(prefix="/datums", tags=["datums"])
-Id = Annotated[int, Path(ge=1, le=2**31 - 1)]
 
 
 class CheckIn(DatumFields):

@@ -7,19 +7,18 @@ import math
 from datetime import datetime
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, File, Form, Path, UploadFile
+from fastapi import APIRouter, Depends, File, Form, UploadFile
 from fastapi.responses import Response
 from pydantic import Field
 
 from app.api.deps import DB, Admin, Reader, get_settings
-from app.api.params import DatumTransformationOut, Paging, datum_form
+from app.api.params import DatumTransformationOut, Id, Paging, datum_form
 from app.api.schemas import ListOf, Out
 from app.config import Settings
 from app.errors import InvalidError
 from app.services import dems as dem_service
 
 router = APIRouter(prefix="/dems", tags=["dems"])
-Id = Annotated[int, Path(ge=1, le=2**31 - 1)]
 
 
 class DemOut(Out):

@@ -23,11 +23,21 @@ from starlette.concurrency import run_in_threadpool
 
 from app.api.deps import get_settings, principal_now
 from app.errors import AuthError, ForbiddenError, InvalidError
+from app.rules.kinds import EventType
 from app.services import events
 from app.services.events import Event, StreamLimitError, broker
 
 router = APIRouter(tags=["events"])
-TYPES = ("alarm.raised", "alarm.updated", "detection.located", "camera.frame")
+# the live events a stream carries (the others go to webhooks only)
+TYPES: tuple[str, ...] = tuple(
+    e.value
+    for e in (
+        EventType.ALARM_RAISED,
+        EventType.ALARM_UPDATED,
+        EventType.DETECTION_LOCATED,
+        EventType.CAMERA_FRAME,
+    )
+)
 KEEPALIVE_S = 15.0
 RETRY_AFTER_S = 30
 COALESCE_S = 0.5  # a busy stream writes at most twice a second
@@ -72,6 +82,7 @@ def _last_id(value: str | None) -> int | None:
     "/events",
     response_class=StreamingResponse,
     responses={
+        200: {"content": {"text/event-stream": {}}, "description": "live events"},
         429: {"description": "too many streams for this caller"},
         503: {"description": "too many streams"},
     },

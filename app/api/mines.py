@@ -5,26 +5,25 @@ from __future__ import annotations
 from datetime import date, datetime
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, File, Form, Path, Query, UploadFile
+from fastapi import APIRouter, Depends, File, Form, Query, UploadFile
 from fastapi.responses import Response
 from pydantic import Field
 
 from app.api.deps import DB, Admin, Reader
-from app.api.params import DatumFields, DatumTransformationOut, Paging, datum_form
+from app.api.params import (
+    DatumFields,
+    DatumTransformationOut,
+    Geometry,
+    Id,
+    Paging,
+    datum_form,
+)
 from app.api.schemas import In, ListOf, Out
 from app.errors import InvalidError
 from app.services import mine_import
 from app.services import mines as mine_service
 
 router = APIRouter(prefix="/mines", tags=["mines"])
-Id = Annotated[int, Path(ge=1, le=2**31 - 1)]
-
-
-class Geometry(In):
-    """A GeoJSON Polygon or MultiPolygon (checked in depth by the service)."""
-
-    type: str = Field(pattern="^(Polygon|MultiPolygon)$")
-    coordinates: list[Any] = Field(min_length=1)
 
 
 class MineIn(DatumFields):
@@ -100,10 +99,7 @@ class ImportOut(Out):
 
 def mine_out(m: Any) -> MineOut:
     """A MineOut from a row."""
-    today = date.today()
-    valid = (m.valid_from is None or m.valid_from <= today) and (
-        m.valid_to is None or today <= m.valid_to
-    )
+    valid = mine_service.licence_valid_today(m)
     fields = {
         k: getattr(m, k) for k in MineOut.model_fields if k not in ("crs", "licence_valid_today")
     }

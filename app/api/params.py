@@ -105,6 +105,13 @@ class DatumTransformationOut(Out):
     )
 
 
+class Geometry(In):
+    """A GeoJSON Polygon or MultiPolygon (checked in depth by the service)."""
+
+    type: str = Field(pattern="^(Polygon|MultiPolygon)$")
+    coordinates: list[Any] = Field(min_length=1)
+
+
 def _towgs84_form(text: str | None) -> list[float] | None:
     """'dx,dy,dz[,rx,ry,rz,ds]' as numbers."""
     if text is None or not text.strip():
@@ -139,6 +146,8 @@ ID_MAX = 2**31 - 1
 Id = Annotated[int, Path(ge=1, le=ID_MAX)]
 # an optional id in a query (a filter)
 IdQ = Annotated[int | None, Query(ge=1, le=ID_MAX)]
+# an id in a request body
+DbId = Annotated[int, Field(ge=1, le=ID_MAX)]
 
 # PTZ readings in the camera's own units (raw, before the calibration maps them to angles)
 PAN_MAX = 3600.0

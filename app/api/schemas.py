@@ -1,12 +1,18 @@
-"""Base classes of request and response bodies."""
+"""Base classes of request and response bodies, and the answer types several routers share."""
 
 from __future__ import annotations
 
-from typing import Generic, TypeVar
+from datetime import datetime
+from typing import Any, Generic, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import AliasChoices, BaseModel, ConfigDict, Field
+
+from app.rules.kinds import RelationName
 
 T = TypeVar("T")
+
+# what a detection's `status` can be: its ground point was found, or not (see `reason`)
+DetectionStatus = Literal["located", "unlocated"]
 
 
 class In(BaseModel):
@@ -26,3 +32,47 @@ class ListOf(BaseModel, Generic[T]):
 
     items: list[T]
     next_cursor: str | None
+
+
+def deprecated_alias(of: str, **field: Any) -> Any:
+    """A field that repeats `of` under its old name, for one release (DESIGN.md §9)."""
+    note = f"deprecated alias of {of} (same value), removed after one release"
+    return Field(deprecated=note, description=note, **field)
+
+
+class Uncertainty(Out):
+    """The 1-sigma ground error ellipse of a located point."""
+
+    semi_major_m: float
+    semi_minor_m: float
+    azimuth_deg: float = Field(description="of the major axis, clockwise from north")
+
+
+class DetectionOut(Out):
+    """A stored detection (GET /detections, an alarm's detections)."""
+
+    id: int
+    captured_at: datetime
+    cls: str = Field(serialization_alias="class")
+    confidence: float | None
+    bbox: list[float]
+    status: DetectionStatus
+    reason: str | None
+    latitude: float | None
+    longitude: float | None
+    relation: RelationName
+    mine_id: int | None
+    boundary_distance_m: float | None = Field(
+        validation_alias=AliasChoices("boundary_distance_m", "distance_m"),
+        description="signed distance to the deciding licence edge, positive outside",
+    )
+    distance_m: float | None = deprecated_alias(
+        "boundary_distance_m", validation_alias=AliasChoices("distance_m", "boundary_distance_m")
+    )
+    p_outside: float | None
+    uncertainty: Uncertainty | None
+    frame_id: str | None
+    camera_id: int
+    track_id: int | None
+    alarm_id: int | None
+    zone_id: int | None

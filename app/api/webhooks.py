@@ -5,21 +5,23 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Depends, Path, Response
+from fastapi import APIRouter, Depends, Response
 from pydantic import Field
 
 from app.api.deps import DB, Admin, get_settings
-from app.api.params import Paging
-from app.api.schemas import In, Out
+from app.api.params import DbId, Id, Paging
+from app.api.schemas import In, ListOf, Out
 from app.config import Settings
+from app.rules.kinds import WebhookEventName
 from app.services import outbox
 from app.services import webhooks as wh
 
 router = APIRouter(prefix="/webhooks", tags=["webhooks"])
-Id = Annotated[int, Path(ge=1, le=2**31 - 1)]
-EventType = Literal[
-    "alarm.raised", "alarm.updated", "alarm.acknowledged", "alarm.resolved", "camera.offline", "*"
-]
+TEST_EVENT = "webhook.test"
+# what an endpoint subscribes to: webhook events, or "*" for all
+EventType = Literal[WebhookEventName, "*"]
+# what a message carries: a webhook event, or the test message
+MessageEvent = Literal[WebhookEventName, "webhook.test"]
 Url = Annotated[str, Field(min_length=8, max_length=2000)]
 Cfg = Annotated[Settings, Depends(get_settings)]
 
@@ -29,9 +31,7 @@ class WebhookIn(In):
 
     url: Url
     event_types: list[EventType] = Field(min_length=1, max_length=10)
-    mine_ids: list[Annotated[int, Field(ge=1, le=2**31 - 1)]] | None = Field(
-        default=None, max_length=1000
-    )
+    mine_ids: list[DbId] | None = Field(default=None, max_length=1000)
     enabled: bool = True
     description: str = Field(default="", max_length=2000)
 
@@ -41,9 +41,7 @@ class WebhookPatch(In):
 
     url: Url | None = None
     event_types: list[EventType] | None = Field(default=None, min_length=1, max_length=10)
-    mine_ids: list[Annotated[int, Field(ge=1, le=2**31 - 1)]] | None = Field(
-        default=None, max_length=1000
-    )
+    mine_ids: list[DbId] | None = Field(default=None, max_length=1000)
     enabled: bool | None = None
     description: str | None = Field(default=None, max_length=2000)
 
@@ -54,7 +52,7 @@ class WebhookOut(Out):
     id: int
     url: str
     description: str
-    event_types: list[str]
+    event_types: list[EventType]
     mine_ids: list[int] | None
     enabled: bool
     disabled_reason: str | None
@@ -93,7 +91,7 @@ class MessageOut(Out):
 
     id: int
     msg_id: str
-    event_type: str
+    event_type: MessageEvent
     status: str
     attempts: int
     next_attempt_at: datetime
@@ -101,6 +99,12 @@ class MessageOut(Out):
     last_error: str | None
     created_at: datetime
     delivered_at: datetime | None
+
+
+class WebhookList(Out):
+    """Every endpoint (not paged: there are few)."""
+
+    items: list[WebhookOut]
 
 
 def _created(ep: Any, secret: str) -> dict[str, Any]:
@@ -116,7 +120,7 @@ def create(body: WebhookIn, db: DB, who: Admin, cfg: Cfg) -> dict[str, Any]:
     return _created(ep, secret)
 
 
-@router.get("", response_model=dict[str, list[WebhookOut]])
+@router.get("", response_model=WebhookList)
 def list_webhooks(db: DB, _: Admin) -> dict[str, Any]:
     """Every receiver."""
     return {"items": wh.list_all(db)}
@@ -159,24 +163,24 @@ def test(webhook_id: Id, db: DB, _: Admin) -> Any:
     """Queue a `webhook.test` message to this receiver."""
     ep = wh.get(db, webhook_id)
     (m,) = outbox.enqueue(
-        db, "webhook.test", {"webhook_id": ep.id, "message": "PitWatch test"}, only=ep
+        db, TEST_EVENT, {"webhook_id": ep.id, "message": "PitWatch test"}, only=ep
     )
     db.commit()
     return m
 
 
-@router.get("/{webhook_id}/deliveries")
+@router.get("/{webhook_id}/deliveries", response_model=ListOf[AttemptOut])
 def deliveries(webhook_id: Id, db: DB, _: Admin, page: Paging) -> dict[str, Any]:
     """Every attempt, newest first."""
     rows, nxt = wh.attempts(db, webhook_id, page.cursor, page.limit)
-    return {"items": [AttemptOut.model_validate(r).model_dump() for r in rows], "next_cursor": nxt}
+    return {"items": rows, "next_cursor": nxt}
 
 
-@router.get("/{webhook_id}/messages")
+@router.get("/{webhook_id}/messages", response_model=ListOf[MessageOut])
 def messages(webhook_id: Id, db: DB, _: Admin, page: Paging) -> dict[str, Any]:
     """The outbox of this receiver, newest first."""
     rows, nxt = wh.messages(db, webhook_id, page.cursor, page.limit)
-    return {"items": [MessageOut.model_validate(r).model_dump() for r in rows], "next_cursor": nxt}
+    return {"items": rows, "next_cursor": nxt}
 
 
 @router.post("/{webhook_id}/messages/{message_id}/resend", response_model=MessageOut)

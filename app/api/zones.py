@@ -3,20 +3,18 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Any
+from typing import Any
 
-from fastapi import APIRouter, Path
+from fastapi import APIRouter
 from fastapi.responses import Response
 from pydantic import Field
 
 from app.api.deps import DB, Admin, Reader
-from app.api.mines import Geometry
-from app.api.params import DatumFields, DatumTransformationOut, Paging
+from app.api.params import DatumFields, DatumTransformationOut, Geometry, Id, Paging
 from app.api.schemas import ListOf, Out
-from app.services import mines as zone_service
+from app.services import zones as zone_service
 
 router = APIRouter(prefix="/restricted-zones", tags=["restricted zones"])
-Id = Annotated[int, Path(ge=1, le=2**31 - 1)]
 
 
 class ZoneIn(DatumFields):

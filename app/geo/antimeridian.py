@@ -19,6 +19,7 @@ import shapely
 from shapely.geometry import MultiPolygon, Polygon, box
 
 from app.geo.errors import GeoError
+from app.geo.rings import geojson_polygons
 
 Polys = list[list[np.ndarray]]
 _SNAP_DEG = 1e-9  # cut vertices this close to ±180° are put on it exactly
@@ -108,8 +109,8 @@ def joined_rings(geojson: dict[str, Any]) -> list[np.ndarray]:
     """The rings of a stored WGS84 (Multi)Polygon with parts cut at ±180° joined again
     (their western parts moved one turn east), for distances and drawing in a metric frame;
     the plain rings when no part touches both sides of the line."""
-    polys = [geojson["coordinates"]] if geojson["type"] == "Polygon" else geojson["coordinates"]
-    plain = [np.asarray(r, float) for p in polys for r in p]
+    polys = geojson_polygons(geojson)
+    plain = [r for p in polys for r in p]
     xs = np.concatenate([r[:, 0] for r in plain])
     if not ((xs == 180.0).any() and (xs == -180.0).any()):
         return plain

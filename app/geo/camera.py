@@ -21,90 +21,178 @@ Rotation chain, world -> camera:  R = R_roll · R_ptz(θ, φ) · R_mount
 
 from __future__ import annotations
 
+import itertools
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
+from typing import Annotated, Literal
 
 import cv2
 import numpy as np
+from annotated_types import Ge, Gt, Le, MaxLen, MinLen, doc
 
 from app.geo.errors import GeoError
 
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-14)
 
+# The parameters' bounds and meaning, declared once. The API's request and answer models
+# and the validator of stored calibrations are derived from these dataclasses
+# (app/services/camera_json.py): a field added here appears in the API and the stored JSON.
+# A calibration version as a whole (intrinsics, mount, refraction, sigmas) is in
+# app/geo/calibration.py.
+Zoom = Annotated[float, Gt(0), Le(1e4), doc("zoom reading")]
+Focal = Annotated[float, Gt(1.0), Le(1e7), doc("focal length, pixels")]
+Centre = Annotated[float, Ge(-1e5), Le(1e5), doc("principal point, pixels")]
+Coeff = Annotated[float, Ge(-1e3), Le(1e3)]
+Dist = Annotated[
+    tuple[Coeff, ...], MaxLen(5), doc("OpenCV distortion k1, k2, p1, p2, k3 (missing: 0)")
+]
+Sign = Literal[-1, 1]
+NO_DIST = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def dist5(dist: tuple[float, ...]) -> tuple[float, float, float, float, float]:
+    """Up to five distortion coefficients as exactly five floats."""
+    if len(dist) > 5:
+        raise ValueError("dist has at most 5 coefficients (k1, k2, p1, p2, k3)")
+    return tuple(float(v) for v in dist) + (0.0,) * (5 - len(dist))  # type: ignore[return-value]
+
+
+def increasing(zooms: list[float], what: str) -> None:
+    """Refuse a table whose zooms do not increase."""
+    if any(b <= a for a, b in itertools.pairwise(zooms)):
+        raise ValueError(f"{what} must have strictly increasing zoom")
+
 
 @dataclass(frozen=True)
 class ZoomStop:
-    """Intrinsics measured at one zoom value."""
+    """Intrinsics measured at one zoom."""
 
-    zoom: float
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    dist: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    zoom: Zoom
+    fx: Focal
+    fy: Focal
+    cx: Centre
+    cy: Centre
+    dist: Dist = NO_DIST
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "dist", dist5(tuple(self.dist)))
 
 
-@dataclass(frozen=True)
 class Intrinsics:
-    """Zoom-dependent intrinsics: a table of stops, or the linear model fx = zoom·fx1."""
+    """Zoom-dependent intrinsics: `LinearZoom` (fx = zoom·fx1) or a `ZoomTable`."""
 
-    model: str  # "linear_zoom" or "zoom_table"
-    stops: tuple[ZoomStop, ...]
+    model: str
 
     @staticmethod
     def linear(
-        fx1: float, fy1: float, cx: float, cy: float, dist: tuple[float, ...] = (0, 0, 0, 0, 0)
-    ) -> Intrinsics:
-        """The source paper's f = z·f1 model (one stop at zoom 1)."""
-        d = tuple(float(v) for v in dist) + (0.0,) * (5 - len(dist))
-        return Intrinsics("linear_zoom", (ZoomStop(1.0, fx1, fy1, cx, cy, d[:5]),))  # type: ignore[arg-type]
+        fx1: float, fy1: float, cx: float, cy: float, dist: tuple[float, ...] = NO_DIST
+    ) -> LinearZoom:
+        """The source paper's f = z·f1 model."""
+        return LinearZoom(fx1, fy1, cx, cy, tuple(dist))
 
     def scaled(self, factor: float) -> Intrinsics:
         """The same model with every focal length multiplied by `factor`."""
-        return Intrinsics(
-            self.model, tuple(replace(s, fx=s.fx * factor, fy=s.fy * factor) for s in self.stops)
-        )
+        raise NotImplementedError
 
     def zoom_range(self) -> tuple[float, float]:
         """Zooms this model may be asked for."""
-        if self.model == "linear_zoom":
-            return (1e-3, 1e4)
-        return (self.stops[0].zoom, self.stops[-1].zoom)
+        raise NotImplementedError
 
     def at(self, zoom: float) -> tuple[np.ndarray, np.ndarray]:
-        """(K, dist) at a zoom: log fx, log fy linear in log zoom; the rest linear in zoom."""
+        """(K, dist) at a zoom (GeoError naming ptz.zoom outside the calibrated range)."""
         lo, hi = self.zoom_range()
         if not (math.isfinite(zoom) and lo - 1e-9 <= zoom <= hi + 1e-9):
             raise GeoError(f"zoom {zoom} is outside the calibrated range [{lo}, {hi}]", "ptz.zoom")
-        if self.model == "linear_zoom":
-            s = self.stops[0]
-            fx, fy, cx, cy, dist = zoom * s.fx, zoom * s.fy, s.cx, s.cy, np.array(s.dist, float)
-        else:
-            zs = np.array([s.zoom for s in self.stops])
-            i = int(np.clip(np.searchsorted(zs, zoom) - 1, 0, len(zs) - 2)) if len(zs) > 1 else 0
-            a, b = self.stops[i], self.stops[min(i + 1, len(zs) - 1)]
-            w = 0.0 if b.zoom == a.zoom else (zoom - a.zoom) / (b.zoom - a.zoom)
-            # log f is linear in log zoom, so an optical zoom (f ∝ zoom) is reproduced exactly
-            wl = 0.0 if b.zoom == a.zoom else math.log(zoom / a.zoom) / math.log(b.zoom / a.zoom)
-            fx = math.exp((1 - wl) * math.log(a.fx) + wl * math.log(b.fx))
-            fy = math.exp((1 - wl) * math.log(a.fy) + wl * math.log(b.fy))
-            cx, cy = (1 - w) * a.cx + w * b.cx, (1 - w) * a.cy + w * b.cy
-            dist = (1 - w) * np.array(a.dist, float) + w * np.array(b.dist, float)
+        fx, fy, cx, cy, dist = self._at(zoom)
         k = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-        return k, dist
+        return k, np.array(dist, float)
+
+    def _at(self, zoom: float) -> tuple[float, float, float, float, tuple[float, ...]]:
+        """fx, fy, cx, cy, dist at a zoom inside the range."""
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class LinearZoom(Intrinsics):
+    """fx = zoom · fx1, fy = zoom · fy1 (the source paper's f = z·f1); the rest fixed."""
+
+    model: Literal["linear_zoom"] = field(default="linear_zoom", init=False)
+    fx1: Annotated[Focal, doc("at zoom 1")]
+    fy1: Annotated[Focal, doc("at zoom 1")]
+    cx: Centre
+    cy: Centre
+    dist: Dist = NO_DIST
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "dist", dist5(tuple(self.dist)))
+
+    @property
+    def stops(self) -> tuple[ZoomStop, ...]:
+        """The model as its one stop at zoom 1."""
+        return (ZoomStop(1.0, self.fx1, self.fy1, self.cx, self.cy, self.dist),)
+
+    def scaled(self, factor: float) -> LinearZoom:
+        """The same model with every focal length multiplied by `factor`."""
+        return replace(self, fx1=self.fx1 * factor, fy1=self.fy1 * factor)
+
+    def zoom_range(self) -> tuple[float, float]:
+        """Zooms this model may be asked for."""
+        return (1e-3, 1e4)
+
+    def _at(self, zoom: float) -> tuple[float, float, float, float, tuple[float, ...]]:
+        return zoom * self.fx1, zoom * self.fy1, self.cx, self.cy, self.dist
+
+
+@dataclass(frozen=True)
+class ZoomTable(Intrinsics):
+    """Stops at increasing zooms; fx, fy interpolate in log space, the rest linearly."""
+
+    model: Literal["zoom_table"] = field(default="zoom_table", init=False)
+    stops: Annotated[tuple[ZoomStop, ...], MinLen(1), MaxLen(200)]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "stops", tuple(self.stops))
+        if not self.stops:
+            raise ValueError("stops must have at least one stop")
+        increasing([s.zoom for s in self.stops], "stops")
+
+    def scaled(self, factor: float) -> ZoomTable:
+        """The same model with every focal length multiplied by `factor`."""
+        return ZoomTable(tuple(replace(s, fx=s.fx * factor, fy=s.fy * factor) for s in self.stops))
+
+    def zoom_range(self) -> tuple[float, float]:
+        """Zooms this model may be asked for."""
+        return (self.stops[0].zoom, self.stops[-1].zoom)
+
+    def _at(self, zoom: float) -> tuple[float, float, float, float, tuple[float, ...]]:
+        """log fx, log fy linear in log zoom; the rest linear in zoom."""
+        zs = np.array([s.zoom for s in self.stops])
+        i = int(np.clip(np.searchsorted(zs, zoom) - 1, 0, len(zs) - 2)) if len(zs) > 1 else 0
+        a, b = self.stops[i], self.stops[min(i + 1, len(zs) - 1)]
+        w = 0.0 if b.zoom == a.zoom else (zoom - a.zoom) / (b.zoom - a.zoom)
+        # log f is linear in log zoom, so an optical zoom (f ∝ zoom) is reproduced exactly
+        wl = 0.0 if b.zoom == a.zoom else math.log(zoom / a.zoom) / math.log(b.zoom / a.zoom)
+        fx = math.exp((1 - wl) * math.log(a.fx) + wl * math.log(b.fx))
+        fy = math.exp((1 - wl) * math.log(a.fy) + wl * math.log(b.fy))
+        cx, cy = (1 - w) * a.cx + w * b.cx, (1 - w) * a.cy + w * b.cy
+        dist = (1 - w) * np.array(a.dist, float) + w * np.array(b.dist, float)
+        return fx, fy, cx, cy, tuple(dist)
+
+
+Deg = Annotated[float, doc("degrees")]
 
 
 @dataclass(frozen=True)
 class Mount:
     """How PTZ readings become angles (DESIGN.md §4)."""
 
-    azimuth_offset_deg: float = 0.0
-    pan_sign: float = 1.0
-    tilt_offset_deg: float = 0.0
-    tilt_sign: float = 1.0
-    roll_deg: float = 0.0
-    mount_tilt_deg: float = 0.0
-    mount_tilt_azimuth_deg: float = 0.0
+    azimuth_offset_deg: Annotated[Deg, Ge(-720), Le(720), doc("θ = offset + pan_sign·pan")] = 0.0
+    pan_sign: Sign = 1
+    tilt_offset_deg: Annotated[Deg, Ge(-180), Le(180), doc("φ = offset + tilt_sign·tilt")] = 0.0
+    tilt_sign: Sign = 1
+    roll_deg: Annotated[Deg, Ge(-180), Le(180), doc("image rotation about the axis")] = 0.0
+    mount_tilt_deg: Annotated[Deg, Ge(0), Le(45), doc("lean of the pan axis")] = 0.0
+    mount_tilt_azimuth_deg: Annotated[Deg, Ge(-360), Le(360), doc("towards which")] = 0.0
 
     def angles(self, pan: float, tilt: float) -> tuple[float, float]:
         """(azimuth θ, elevation φ) in degrees for a PTZ reading."""

@@ -69,14 +69,17 @@ class EventType(StrEnum):
     CAMERA_OFFLINE = "camera.offline"
 
 
-ALARMING: frozenset[str] = frozenset(AlarmKind)
+ALARMING: frozenset[str] = frozenset(m.value for m in AlarmKind)
 # what a webhook endpoint may subscribe to (live-only events are not delivered)
-WEBHOOK_EVENTS: tuple[str, ...] = (
-    EventType.ALARM_RAISED,
-    EventType.ALARM_UPDATED,
-    EventType.ALARM_ACKNOWLEDGED,
-    EventType.ALARM_RESOLVED,
-    EventType.CAMERA_OFFLINE,
+WEBHOOK_EVENTS: tuple[str, ...] = tuple(
+    e.value
+    for e in (
+        EventType.ALARM_RAISED,
+        EventType.ALARM_UPDATED,
+        EventType.ALARM_ACKNOWLEDGED,
+        EventType.ALARM_RESOLVED,
+        EventType.CAMERA_OFFLINE,
+    )
 )
 
 # Literal types for the API's schemas (pydantic needs literal values, checked equal below)

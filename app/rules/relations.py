@@ -22,8 +22,9 @@ import numpy as np
 from scipy.special import ndtr
 
 from app.geo.pnpoly import Rings, contains, nearest_boundary
+from app.rules.kinds import Relation
+from app.rules.licences import valid_on as licence_valid_on
 
-ALARMING = ("cross_border", "illegal_mining", "expired_licence", "restricted_zone", "near_boundary")
 STRADDLE = (0.05, 0.95)
 
 
@@ -42,9 +43,7 @@ class Area:
 
     def valid_on(self, day: date) -> bool:
         """Whether the licence is valid that day (open ends are unbounded)."""
-        return (self.valid_from is None or self.valid_from <= day) and (
-            self.valid_to is None or day <= self.valid_to
-        )
+        return licence_valid_on(self.valid_from, self.valid_to, day)
 
 
 @dataclass(frozen=True)
@@ -124,19 +123,25 @@ def _one(
     """The relation of point k."""
     for z, m in zip(zones, zon, strict=True):
         if m.p_out[k] <= STRADDLE[0] and m.inside[k]:
-            return Verdict("restricted_zone", zone_id=z.id, p_outside=float(m.p_out[k]))
+            return Verdict(
+                Relation.RESTRICTED_ZONE.value, zone_id=z.id, p_outside=float(m.p_out[k])
+            )
     for z, m in zip(zones, zon, strict=True):
         if _straddles(m.p_out[k]):
             return Verdict(
-                "uncertain",
+                Relation.UNCERTAIN.value,
                 zone_id=z.id,
                 p_outside=float(m.p_out[k]),
                 reason="the position straddles a restricted zone's boundary",
             )
     if cls not in mining:
-        return Verdict("ignored", reason=f"class {cls!r} only counts in restricted zones")
+        return Verdict(
+            Relation.IGNORED.value, reason=f"class {cls!r} only counts in restricted zones"
+        )
     if not licences:
-        return Verdict("illegal_mining", p_outside=1.0, reason="no licensed area is known here")
+        return Verdict(
+            Relation.ILLEGAL_MINING.value, p_outside=1.0, reason="no licensed area is known here"
+        )
     containing = [i for i, m in enumerate(lic) if m.inside[k]]
     if containing:
         # valid licences first, then the deepest
@@ -144,16 +149,32 @@ def _one(
         a, d, p = licences[i], float(lic[i].d[k]), float(lic[i].p_out[k])
         if _straddles(p):
             return Verdict(
-                "uncertain", a.id, None, d, p, "the position straddles the licence boundary"
+                Relation.UNCERTAIN.value,
+                a.id,
+                None,
+                d,
+                p,
+                "the position straddles the licence boundary",
             )
         if not a.valid_on(day):
-            return Verdict("expired_licence", a.id, None, d, p)
-        return Verdict("near_boundary" if -d < a.warning_band_m else "inside", a.id, None, d, p)
+            return Verdict(Relation.EXPIRED_LICENCE.value, a.id, None, d, p)
+        return Verdict(
+            Relation.NEAR_BOUNDARY.value if -d < a.warning_band_m else Relation.INSIDE.value,
+            a.id,
+            None,
+            d,
+            p,
+        )
     i = int(np.argmin([m.d[k] for m in lic]))
     d, p = float(lic[i].d[k]), float(lic[i].p_out[k])
     if _straddles(p):
         return Verdict(
-            "uncertain", licences[i].id, None, d, p, "the position straddles the licence boundary"
+            Relation.UNCERTAIN.value,
+            licences[i].id,
+            None,
+            d,
+            p,
+            "the position straddles the licence boundary",
         )
     near = [
         (float(m.d[k]), a)
@@ -163,5 +184,7 @@ def _one(
     if near:
         dm, a = min(near, key=lambda t: t[0])
         mi = licences.index(a)
-        return Verdict("cross_border", a.id, None, dm, float(lic[mi].p_out[k]))
-    return Verdict("illegal_mining", None, None, d, p, f"nearest licence: mine {licences[i].id}")
+        return Verdict(Relation.CROSS_BORDER.value, a.id, None, dm, float(lic[mi].p_out[k]))
+    return Verdict(
+        Relation.ILLEGAL_MINING.value, None, None, d, p, f"nearest licence: mine {licences[i].id}"
+    )

@@ -12,17 +12,14 @@ from typing import Any
 from sqlalchemy import Select, select
 from sqlalchemy.orm import Session
 
-from app.db import audit
 from app.db.alarm_models import Alarm
 from app.db.detection_models import Detection
+from app.db.lookup import get_or_404
 from app.db.models import AuditEntry
 from app.db.pagination import paginate
-from app.errors import ConflictError, NotFoundError
-from app.services import events, outbox
-from app.services.alarm_rules import alarm_event
-
-STATUSES = ("open", "acknowledged", "resolved")
-DISPOSITIONS = ("confirmed", "false_positive")
+from app.errors import ConflictError
+from app.rules.kinds import AlarmStatus
+from app.services.announce import Change, alarm_changed
 
 
 @dataclass(frozen=True)
@@ -62,10 +59,7 @@ def list_alarms(
 
 def get_alarm(session: Session, alarm_id: int) -> Alarm:
     """One alarm or 404."""
-    a = session.get(Alarm, alarm_id)
-    if a is None:
-        raise NotFoundError(f"no alarm {alarm_id}")
-    return a
+    return get_or_404(session, Alarm, alarm_id, "alarm")
 
 
 def detail(session: Session, alarm_id: int) -> dict[str, Any]:
@@ -106,33 +100,30 @@ def detail(session: Session, alarm_id: int) -> dict[str, Any]:
 def acknowledge(session: Session, alarm_id: int, actor: str, note: str) -> Alarm:
     """open → acknowledged."""
     a = get_alarm(session, alarm_id)
-    if a.status != "open":
+    if a.status != AlarmStatus.OPEN:
         raise ConflictError(
             f"alarm {alarm_id} is {a.status}; only an open alarm can be acknowledged"
         )
-    a.status, a.acknowledged_by, a.acknowledged_at = "acknowledged", actor, datetime.now(UTC)
+    a.status, a.acknowledged_by = AlarmStatus.ACKNOWLEDGED.value, actor
+    a.acknowledged_at = datetime.now(UTC)
     if note:
         a.note = note
-    audit.record(session, actor, "alarm.acknowledge", "alarm", a.id, {"note": note})
-    events.publish(session, "alarm.updated", alarm_event(a))
-    outbox.alarm_event(session, "alarm.acknowledged", a)
+    alarm_changed(session, a, Change.ACKNOWLEDGED, actor, {"note": note})
     return a
 
 
 def resolve(session: Session, alarm_id: int, actor: str, disposition: str, note: str) -> Alarm:
     """open or acknowledged → resolved, with a disposition."""
     a = get_alarm(session, alarm_id)
-    if a.status == "resolved":
+    if a.status == AlarmStatus.RESOLVED:
         raise ConflictError(f"alarm {alarm_id} is already resolved")
-    a.status, a.resolved_by, a.resolved_at = "resolved", actor, datetime.now(UTC)
+    a.status, a.resolved_by = AlarmStatus.RESOLVED.value, actor
+    a.resolved_at = datetime.now(UTC)
     a.disposition = disposition
     if note:
         a.note = note
-    audit.record(
-        session, actor, "alarm.resolve", "alarm", a.id, {"disposition": disposition, "note": note}
-    )
-    events.publish(session, "alarm.updated", alarm_event(a))
-    outbox.alarm_event(session, "alarm.resolved", a)
+    details = {"disposition": disposition, "note": note}
+    alarm_changed(session, a, Change.RESOLVED, actor, details)
     return a
 
 

@@ -23,17 +23,12 @@ from app.db.models import Camera, Mine, RestrictedZone
 from app.geo.antimeridian import joined_rings
 from app.geo.georef import Site
 from app.geo.pnpoly import Rings
+from app.geo.rings import geojson_rings
 from app.rules.relations import Area
 
 _lock = threading.Lock()
 _tables: dict[str, Any] = {}
 _prepared: OrderedDict[tuple[Any, ...], Area] = OrderedDict()
-
-
-def rings_of(geojson: dict[str, Any]) -> list[np.ndarray]:
-    """Every ring of a stored Polygon/MultiPolygon."""
-    polys = [geojson["coordinates"]] if geojson["type"] == "Polygon" else geojson["coordinates"]
-    return [np.asarray(r, float) for p in polys for r in p]
 
 
 @dataclass(frozen=True)
@@ -70,7 +65,7 @@ def _table(
     ids = list(rows)
     boxes = []
     for i in ids:
-        allv = np.concatenate(rings_of(rows[i][geom_attr]))
+        allv = np.concatenate(geojson_rings(rows[i][geom_attr]))
         boxes.append(shapely.box(*allv.min(axis=0), *allv.max(axis=0)))
     table = _Table(gen, rows, ids, shapely.STRtree(boxes))
     with _lock:
@@ -93,7 +88,7 @@ def _prepare(site: Site, key: tuple[Any, ...], gj: dict[str, Any], **kw: Any) ->
     with _lock:
         if key in _prepared:
             return _prepared[key]
-    rings = rings_of(gj)
+    rings = geojson_rings(gj)
     local = []
     for r in joined_rings(gj):  # parts cut at ±180° joined: the cut is no boundary
         e, n = site.frame.lonlat_to_enu(r[:, 0], r[:, 1])

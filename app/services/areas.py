@@ -23,6 +23,31 @@ class AreaInput:
     datum_transformation: dict[str, Any]
     area_m2: float
 
+    def columns(self, geom_column: str) -> dict[str, Any]:
+        """The row's columns for this area (`geom_column` holds the GeoJSON)."""
+        return {
+            geom_column: self.geojson,
+            "source_crs": self.source_crs,
+            "datum_transformation": self.datum_transformation,
+            "area_m2": self.area_m2,
+        }
+
+
+def datum_needs_area(data: dict[str, Any], field: str, loc: tuple[str | int, ...]) -> None:
+    """A CRS or site transformation only means something with the area it applies to."""
+    if data.get(field) is not None:
+        return
+    for k in ("crs", "towgs84", "convention", "pipeline", "site_transformation"):
+        if data.get(k) is not None:
+            raise InvalidError(f"{k} applies to {field}: send them together", [*loc, k])
+
+
+def set_area(row: Any, area: AreaInput, geom_column: str) -> dict[str, float]:
+    """Store a new area on a row; the audit note of the change."""
+    for k, v in area.columns(geom_column).items():
+        setattr(row, k, v)
+    return {"area_m2": round(area.area_m2, 1)}
+
 
 def read_area(
     session: Session,

@@ -15,9 +15,10 @@ from sqlalchemy.orm import Session
 
 from app.db import audit
 from app.db.base import utcnow
+from app.db.lookup import get_or_404
 from app.db.models import ApiKey, AuditEntry, LoginAttempt, User, UserSession
 from app.db.pagination import paginate
-from app.errors import AuthError, ConflictError, InvalidError, NotFoundError
+from app.errors import AuthError, ConflictError, InvalidError
 
 SCOPES = ("ingest", "read", "operate", "admin")
 ROLE_SCOPES: dict[str, frozenset[str]] = {
@@ -99,9 +100,7 @@ def update_user(
     is_active: bool | None = None,
 ) -> User:
     """Change a user's role, password or active flag; sessions end when access shrinks."""
-    user = session.get(User, user_id)
-    if user is None:
-        raise NotFoundError(f"no user {user_id}")
+    user = get_or_404(session, User, user_id, "user")
     changes: dict[str, object] = {}
     if role is not None:
         if role not in ROLE_SCOPES:
@@ -203,9 +202,7 @@ def create_api_key(
 
 def revoke_api_key(session: Session, key_id: int, actor: str) -> ApiKey:
     """Revoke a key; it stops working at once."""
-    row = session.get(ApiKey, key_id)
-    if row is None:
-        raise NotFoundError(f"no API key {key_id}")
+    row = get_or_404(session, ApiKey, key_id, "API key")
     if row.revoked_at is None:
         row.revoked_at = utcnow()
         audit.record(session, actor, "api_key.revoke", "api_key", row.id, {"name": row.name})

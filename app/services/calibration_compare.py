@@ -12,10 +12,10 @@ from app.db.models import CameraCalibration
 from app.errors import InvalidError
 from app.geo.georef import locate
 from app.services import calibrations as cal_service
+from app.services import camera_json
 from app.services.views import view
 
 GRID = (7, 5)
-_FIELDS = ("refraction_k", "pixel_sigma_px", "calibration_sigma_deg", "position", "method")
 
 
 def _flat(prefix: str, d: Any, out: dict[str, Any]) -> None:
@@ -31,15 +31,11 @@ def _flat(prefix: str, d: Any, out: dict[str, Any]) -> None:
 
 
 def _changes(a: CameraCalibration, b: CameraCalibration) -> list[dict[str, Any]]:
-    """Every field whose value differs."""
+    """Every field whose value differs (the camera model as stored, and the method)."""
     fa: dict[str, Any] = {}
     fb: dict[str, Any] = {}
-    for name, x, y in (("intrinsics", a.intrinsics, b.intrinsics), ("mount", a.mount, b.mount)):
-        _flat(name, x, fa)
-        _flat(name, y, fb)
-    for name in _FIELDS:
-        _flat(name, getattr(a, name), fa)
-        _flat(name, getattr(b, name), fb)
+    for row, out in ((a, fa), (b, fb)):
+        _flat("", {**camera_json.columns(camera_json.load(row)), "method": row.method}, out)
     return [
         {"field": k, "a": fa.get(k), "b": fb.get(k)}
         for k in sorted(set(fa) | set(fb))
@@ -49,7 +45,7 @@ def _changes(a: CameraCalibration, b: CameraCalibration) -> list[dict[str, Any]]
 
 def _default_zoom(cal: CameraCalibration) -> float:
     """A zoom every version can be asked for: 1 for the linear model, else the first stop."""
-    lo, hi = cal_service.intrinsics_model(cal.intrinsics).zoom_range()
+    lo, hi = camera_json.load(cal).intrinsics.zoom_range()
     return float(min(max(1.0, lo), hi))
 
 

@@ -1,8 +1,12 @@
-"""Calibration versions of a camera: add, list, activate; the newest is active."""
+"""Calibration versions of a camera: add, list, activate; the newest is active.
+
+A version's camera model is stored as the JSON of app/geo/calibration.Calibration and
+validated on read (app/services/camera_json.py): a stored version that no longer parses is
+a 409 naming the camera, the version and the field.
+"""
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 from sqlalchemy import func, select, update
@@ -11,7 +15,9 @@ from sqlalchemy.orm import Session
 from app.db import audit
 from app.db.models import CameraCalibration
 from app.errors import NotFoundError
-from app.geo.camera import Intrinsics, Mount, ZoomStop
+from app.geo.calibration import Calibration
+from app.geo.camera import Intrinsics, Mount
+from app.services import camera_json
 from app.services.cameras import get_camera
 
 
@@ -24,12 +30,10 @@ def add_calibration(
     provenance: dict[str, Any] | None = None,
     report_png: bytes | None = None,
 ) -> CameraCalibration:
-    """Store a new version and make it the active one."""
+    """Store a new version (the JSON form of a Calibration; a field-of-view table becomes a
+    zoom table for the camera's picture) and make it the active one."""
     cam = get_camera(session, camera_id)
-    data = {
-        **data,
-        "intrinsics": normalize_intrinsics(data["intrinsics"], cam.image_width, cam.image_height),
-    }
+    calib = camera_json.new_version(data, cam.image_width, cam.image_height)
     version = (
         session.scalar(
             select(func.max(CameraCalibration.version)).where(
@@ -46,13 +50,8 @@ def add_calibration(
     cal = CameraCalibration(
         camera_id=camera_id,
         version=version,
-        intrinsics=data["intrinsics"],
-        mount=data["mount"],
-        refraction_k=data.get("refraction_k", 0.13),
-        pixel_sigma_px=data.get("pixel_sigma_px", 1.0),
-        calibration_sigma_deg=data.get("calibration_sigma_deg", 0.05),
+        **camera_json.columns(calib),
         method=method,
-        position=data.get("position"),
         report_png=report_png,
         provenance=provenance or {},
         is_active=True,
@@ -72,19 +71,25 @@ def add_calibration(
 
 
 def list_calibrations(session: Session, camera_id: int) -> list[CameraCalibration]:
-    """All versions of a camera, newest first."""
+    """All versions of a camera, newest first (409 when one no longer parses)."""
     get_camera(session, camera_id)
-    return list(
+    cals = list(
         session.scalars(
             select(CameraCalibration)
             .where(CameraCalibration.camera_id == camera_id)
             .order_by(CameraCalibration.version.desc())
         )
     )
+    for cal in cals:
+        camera_json.load(cal)
+    return cals
 
 
-def get_version(session: Session, camera_id: int, version: int) -> CameraCalibration:
-    """One version of a camera's calibration (404 when absent)."""
+def get_version(
+    session: Session, camera_id: int, version: int, check: bool = True
+) -> CameraCalibration:
+    """One version of a camera's calibration (404 when absent; 409 when it no longer
+    parses, unless `check` is false)."""
     cal = session.scalar(
         select(CameraCalibration).where(
             CameraCalibration.camera_id == camera_id, CameraCalibration.version == version
@@ -93,11 +98,13 @@ def get_version(session: Session, camera_id: int, version: int) -> CameraCalibra
     if cal is None:
         get_camera(session, camera_id)
         raise NotFoundError(f"camera {camera_id} has no calibration version {version}")
+    if check:
+        camera_json.load(cal)
     return cal
 
 
 def activate(session: Session, camera_id: int, version: int, actor: str) -> CameraCalibration:
-    """Make an older (or any) version the active one."""
+    """Make an older (or any) version the active one (409 when it no longer parses)."""
     cal = get_version(session, camera_id, version)
     session.execute(
         update(CameraCalibration)
@@ -118,92 +125,20 @@ def active_calibration(session: Session, camera_id: int) -> CameraCalibration | 
     )
 
 
-def normalize_intrinsics(d: dict[str, Any], width: int, height: int) -> dict[str, Any]:
-    """The stored form: a vendor's zoom -> field-of-view table becomes a zoom table of
-    focal lengths (fx = (W/2)/tan(hfov/2); fy from vfov, else fx) centred on the image."""
-    if d["model"] != "fov_table":
-        return d
-    stops = []
-    for e in sorted(d["entries"], key=lambda e: e["zoom"]):
-        fx = (width / 2) / math.tan(math.radians(e["hfov_deg"]) / 2)
-        vfov = e.get("vfov_deg")
-        fy = fx if vfov is None else (height / 2) / math.tan(math.radians(vfov) / 2)
-        stops.append(
-            {
-                "zoom": e["zoom"],
-                "fx": fx,
-                "fy": fy,
-                "cx": (width - 1) / 2,
-                "cy": (height - 1) / 2,
-                "dist": list(d.get("dist") or [0.0] * 5),
-            }
-        )
-    return {"model": "zoom_table", "stops": stops}
-
-
-def intrinsics_model(d: dict[str, Any]) -> Intrinsics:
-    """The geo model of stored intrinsics."""
-    if d["model"] == "linear_zoom":
-        return Intrinsics.linear(
-            d["fx1"], d["fy1"], d["cx"], d["cy"], tuple(d.get("dist") or (0, 0, 0, 0, 0))
-        )
-    return Intrinsics(
-        "zoom_table",
-        tuple(
-            ZoomStop(
-                s["zoom"],
-                s["fx"],
-                s["fy"],
-                s["cx"],
-                s["cy"],
-                tuple((list(s.get("dist") or []) + [0.0] * 5)[:5]),
-            )  # type: ignore[arg-type]
-            for s in sorted(d["stops"], key=lambda s: s["zoom"])
-        ),
-    )
+def camera_model(cal: CameraCalibration) -> Calibration:
+    """The camera model of a stored version (409 when it no longer parses)."""
+    return camera_json.load(cal)
 
 
 def to_models(cal: CameraCalibration) -> tuple[Intrinsics, Mount]:
-    """Geo objects of a stored calibration."""
-    return intrinsics_model(cal.intrinsics), Mount(**cal.mount)
-
-
-def intrinsics_json(intr: Intrinsics) -> dict[str, Any]:
-    """The stored form of an intrinsics model (the inverse of `to_models`)."""
-    if intr.model == "linear_zoom":
-        s = intr.stops[0]
-        return {
-            "model": "linear_zoom",
-            "fx1": s.fx,
-            "fy1": s.fy,
-            "cx": s.cx,
-            "cy": s.cy,
-            "dist": list(s.dist),
-        }
-    return {
-        "model": "zoom_table",
-        "stops": [
-            {"zoom": s.zoom, "fx": s.fx, "fy": s.fy, "cx": s.cx, "cy": s.cy, "dist": list(s.dist)}
-            for s in intr.stops
-        ],
-    }
+    """Geo intrinsics and mount of a stored version (409 when it no longer parses)."""
+    c = camera_json.load(cal)
+    return c.intrinsics, c.mount
 
 
 def settings_of(cal: CameraCalibration | None) -> dict[str, Any]:
-    """The fields a new version inherits from the active one (defaults when there is none)."""
+    """The JSON form of the version a new one starts from: the active one (409 when it no
+    longer parses), else the defaults (no intrinsics)."""
     if cal is None:
-        return {
-            "mount": {},
-            "refraction_k": 0.13,
-            "pixel_sigma_px": 1.0,
-            "calibration_sigma_deg": 0.05,
-            "position": None,
-        }
-    return {
-        "intrinsics": cal.intrinsics,
-        "mount": dict(cal.mount),
-        "refraction_k": cal.refraction_k,
-        "pixel_sigma_px": cal.pixel_sigma_px,
-        "calibration_sigma_deg": cal.calibration_sigma_deg,
-        "position": cal.position,
-    }
+        return camera_json.defaults(Calibration)
+    return camera_json.columns(camera_json.load(cal))

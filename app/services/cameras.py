@@ -10,9 +10,9 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.db import audit
+from app.db.lookup import delete_audited, get_or_404, page_of
 from app.db.models import Camera, Dem, Mine
-from app.db.pagination import paginate
-from app.errors import InvalidError, NotFoundError
+from app.errors import InvalidError
 from app.services import dem_cache
 
 CAMERA_FIELDS = (
@@ -86,10 +86,7 @@ def create_camera(session: Session, data: dict[str, Any], actor: str) -> Camera:
 
 def get_camera(session: Session, camera_id: int) -> Camera:
     """One camera or NotFoundError."""
-    cam = session.get(Camera, camera_id)
-    if cam is None:
-        raise NotFoundError(f"no camera {camera_id}")
-    return cam
+    return get_or_404(session, Camera, camera_id, "camera")
 
 
 def update_camera(session: Session, camera_id: int, data: dict[str, Any], actor: str) -> Camera:
@@ -120,15 +117,14 @@ def update_camera(session: Session, camera_id: int, data: dict[str, Any], actor:
 def delete_camera(session: Session, camera_id: int, actor: str) -> None:
     """Delete a camera."""
     cam = get_camera(session, camera_id)
-    session.delete(cam)
-    audit.record(session, actor, "camera.delete", "camera", camera_id, {"name": cam.name})
+    delete_audited(session, cam, actor, "camera.delete", "camera", {"name": cam.name})
 
 
 def list_cameras(
     session: Session, cursor: str | None, limit: int
 ) -> tuple[list[Camera], str | None]:
     """One page of cameras."""
-    return paginate(session, select(Camera), Camera.id, cursor, limit)
+    return page_of(session, Camera, cursor, limit)
 
 
 def mark_active(cam: Camera) -> None:

@@ -13,9 +13,9 @@ from sqlalchemy.orm import Session
 
 from app.config import get_settings
 from app.db import audit
+from app.db.lookup import delete_audited, get_or_404, page_of
 from app.db.models import SiteTransformation as SiteRow
-from app.db.pagination import paginate
-from app.errors import ConflictError, InvalidError, NotFoundError, loc_of
+from app.errors import ConflictError, InvalidError, loc_of
 from app.geo.crs import parse_crs
 from app.geo.datums import DatumLink, SiteTransformation, link_for
 from app.geo.errors import GeoError
@@ -140,23 +140,15 @@ def create_site_transformation(session: Session, data: dict[str, Any], actor: st
 
 def get_site_transformation(session: Session, row_id: int) -> SiteRow:
     """One registered site transformation or NotFoundError."""
-    row = session.get(SiteRow, row_id)
-    if row is None:
-        raise NotFoundError(f"no site transformation {row_id}")
-    return row
+    return get_or_404(session, SiteRow, row_id, "site transformation")
 
 
 def delete_site_transformation(session: Session, row_id: int, actor: str) -> None:
     """Forget a name; objects stored with it keep their own copy of the parameters."""
     row = get_site_transformation(session, row_id)
-    session.delete(row)
-    audit.record(
-        session,
-        actor,
-        "site_transformation.delete",
-        "site_transformation",
-        row_id,
-        {"name": row.name},
+    details = {"name": row.name}
+    delete_audited(
+        session, row, actor, "site_transformation.delete", "site_transformation", details
     )
 
 
@@ -164,4 +156,4 @@ def list_site_transformations(
     session: Session, cursor: str | None, limit: int
 ) -> tuple[list[SiteRow], str | None]:
     """One page of registered site transformations."""
-    return paginate(session, select(SiteRow), SiteRow.id, cursor, limit)
+    return page_of(session, SiteRow, cursor, limit)

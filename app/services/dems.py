@@ -9,9 +9,9 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.db import audit
+from app.db.lookup import delete_audited, get_or_404, page_of
 from app.db.models import Camera, Dem
-from app.db.pagination import paginate
-from app.errors import ConflictError, InvalidError, NotFoundError
+from app.errors import ConflictError, InvalidError
 from app.geo.crs import crs_label
 from app.geo.dem import describe, prepare_dem
 from app.geo.errors import GeoError
@@ -74,10 +74,7 @@ def create_dem(
 
 def get_dem(session: Session, dem_id: int) -> Dem:
     """A DEM's row (without its blob)."""
-    dem = session.get(Dem, dem_id)
-    if dem is None:
-        raise NotFoundError(f"no DEM {dem_id}")
-    return dem
+    return get_or_404(session, Dem, dem_id, "DEM")
 
 
 def delete_dem(session: Session, dem_id: int, actor: str) -> None:
@@ -86,8 +83,7 @@ def delete_dem(session: Session, dem_id: int, actor: str) -> None:
     users = session.scalars(select(Camera.id).where(Camera.dem_id == dem_id)).all()
     if users:
         raise ConflictError(f"DEM {dem_id} is used by cameras {list(users)}")
-    session.delete(dem)
-    audit.record(session, actor, "dem.delete", "dem", dem_id, {"name": dem.name})
+    delete_audited(session, dem, actor, "dem.delete", "dem", {"name": dem.name})
     dem_cache.forget(dem_id)
 
 
@@ -108,4 +104,4 @@ def hillshade(session: Session, dem_id: int) -> tuple[bytes, list[float]]:
 
 def list_dems(session: Session, cursor: str | None, limit: int) -> tuple[list[Dem], str | None]:
     """One page of DEMs."""
-    return paginate(session, select(Dem), Dem.id, cursor, limit)
+    return page_of(session, Dem, cursor, limit)

@@ -9,10 +9,12 @@ from sqlalchemy import Select, and_, delete, select
 from sqlalchemy.orm import Session
 
 from app.db.frame_models import Frame
+from app.db.lookup import get_or_404
 from app.db.models import Camera
 from app.errors import InvalidError, NotFoundError
 from app.geo import images
 from app.geo.errors import GeoError
+from app.rules.kinds import EventType
 from app.services import events
 from app.services.cameras import mark_active
 
@@ -66,7 +68,7 @@ def store_frame(
     expire_frames(session, cam.id, now - timedelta(seconds=ttl_s), now, max_future_s)
     events.publish(
         session,
-        "camera.frame",
+        EventType.CAMERA_FRAME.value,
         {
             "camera_id": cam.id,
             "frame_id": frame.id,
@@ -122,10 +124,7 @@ def nearest_frame(session: Session, camera_id: int, t: datetime, window_s: float
 
 def get_frame(session: Session, frame_id: str) -> Frame:
     """One frame or 404."""
-    f = session.get(Frame, frame_id)
-    if f is None:
-        raise NotFoundError(f"no frame {frame_id}")
-    return f
+    return get_or_404(session, Frame, frame_id, "frame")
 
 
 def latest_frame(session: Session, camera_id: int, max_future_s: float) -> Frame:

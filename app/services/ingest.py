@@ -1,42 +1,32 @@
-"""Detection batches: locate, classify, track, raise alarms and store, all in one unit of work."""
+"""Detection batches: locate, classify, track, apply the alarm rule and store, all in one
+unit of work (DESIGN.md §6, §9)."""
 
 from __future__ import annotations
 
-import hashlib
-import json
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
 import numpy as np
-from sqlalchemy import select
 from sqlalchemy.orm import Session
 from sqlalchemy.orm.attributes import flag_modified
 
+from app.config import Settings
 from app.db.alarm_models import Alarm
-from app.db.detection_models import Detection, IdempotencyRecord, Track
+from app.db.detection_models import Track
 from app.db.frame_models import Frame
-from app.db.pagination import paginate
 from app.errors import ConflictError, InvalidError
 from app.geo.georef import Located, locate
+from app.rules.episodes import Settings as EpisodeSettings
+from app.rules.kinds import EventType
 from app.rules.relations import Verdict, classify
-from app.services import events
-from app.services.alarm_rules import Rules, RuleState, Want, apply, end_stale, resolve_tracks
+from app.services import events, idempotency
+from app.services.alarm_rules import TRACK_FIELDS, Rules, RuleState, apply, end_stale
 from app.services.area_index import areas_near, mine_rules
-from app.services.auth import Principal
 from app.services.camera_cache import CameraState, camera_state
-from app.services.det_rows import DetRow, insert_rows
+from app.services.detections import DetRow, insert_rows
+from app.services.tracks import Gates, Want, resolve_tracks
 from app.services.views import View, view_of
-
-TRACK_STATE = (
-    "last_seen_at",
-    "last_latitude",
-    "last_longitude",
-    "detection_count",
-    "streak_key",
-    "streak_count",
-    "streak_started_at",
-)
 
 
 @dataclass(frozen=True)
@@ -44,36 +34,20 @@ class IngestConfig:
     """What ingest needs from the settings."""
 
     rules: Rules
+    gates: Gates
     mining_classes: frozenset[str]
     max_future_s: float
 
-
-def body_hash(body: dict[str, Any]) -> str:
-    """SHA-256 of a request body in canonical JSON."""
-    return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()
-
-
-def idempotency_scope(who: Principal) -> str:
-    """Whose Idempotency-Keys these are: a key's or user's id (names repeat), or bootstrap."""
-    if who.kind == "key" and who.key_id is not None:
-        return f"key#{who.key_id}"
-    if who.kind == "user" and who.user_id is not None:
-        return f"user#{who.user_id}"
-    return f"{who.kind}#"
-
-
-def replay(session: Session, actor: str, key: str, sha: str) -> dict[str, Any] | None:
-    """The stored response of an earlier request with this key; 409 if its body differed."""
-    rec = session.scalar(
-        select(IdempotencyRecord).where(
-            IdempotencyRecord.actor == actor, IdempotencyRecord.key == key
+    @classmethod
+    def from_settings(cls, s: Settings) -> IngestConfig:
+        """The rule, tracking and validation settings of an app."""
+        episode = EpisodeSettings(s.alarm_inertia, s.alarm_min_dwell_s, s.episode_timeout_s)
+        return cls(
+            Rules(episode, s.evidence_window_s),
+            Gates(s.track_gate_m, s.track_gate_s),
+            s.mining_class_set(),
+            s.max_future_s,
         )
-    )
-    if rec is None:
-        return None
-    if rec.body_sha256 != sha:
-        raise ConflictError("this Idempotency-Key was used with a different request body")
-    return rec.response
 
 
 def _check(body: dict[str, Any], width: int, height: int, max_future_s: float) -> None:
@@ -106,9 +80,7 @@ def _locate(
     p = body["ptz"]
     try:
         v = view_of(session, st.camera, st.calibration, st.dem, p["pan"], p["tilt"], p["zoom"])
-    except ConflictError:
-        return None, None, "the camera has no calibration"
-    except InvalidError as exc:
+    except (ConflictError, InvalidError) as exc:  # no usable calibration, PTZ out of range
         return None, None, exc.message
     return v, locate(v.site, v.model, uv, v.sigmas), None
 
@@ -173,7 +145,7 @@ def _detection(
 
 
 def _item(i: int, det: DetRow) -> dict[str, Any]:
-    """The response entry of one stored detection."""
+    """The response entry of one stored detection (DESIGN.md §9 names)."""
     return {
         "id": det.id,
         "index": i,
@@ -187,12 +159,90 @@ def _item(i: int, det: DetRow) -> dict[str, Any]:
         "relation": det.relation,
         "mine_id": det.mine_id,
         "zone_id": det.zone_id,
-        "distance_to_boundary_m": det.distance_m,
+        "boundary_distance_m": det.distance_m,
+        "distance_to_boundary_m": det.distance_m,  # deprecated alias, one release
         "uncertainty": det.uncertainty,
         "p_outside": det.p_outside,
         "track_id": det.track_id,
         "alarm_id": det.alarm_id,
     }
+
+
+def _check_frame(session: Session, camera_id: int, frame_id: str | None) -> None:
+    """A named frame must be this camera's."""
+    if frame_id is not None:
+        f = session.get(Frame, frame_id)
+        if f is None or f.camera_id != camera_id:
+            raise InvalidError(f"camera {camera_id} has no frame {frame_id}", ["body", "frame_id"])
+
+
+def _ground_points(objs: list[dict[str, Any]]) -> np.ndarray:
+    """Each object's ground pixel: its explicit ground point, else its box's bottom centre."""
+    return np.array(
+        [o["ground_point"] or [(o["bbox"][0] + o["bbox"][2]) / 2, o["bbox"][3]] for o in objs],
+        float,
+    )
+
+
+def _classify(
+    session: Session,
+    st: CameraState,
+    v: View,
+    loc: Located,
+    objs: list[dict[str, Any]],
+    t: datetime,
+    cfg: IngestConfig,
+) -> list[Verdict | None]:
+    """The relation of each located object to the licences and zones near it."""
+    out: list[Verdict | None] = [None] * len(objs)
+    idx = np.flatnonzero([s == "located" for s in loc.status])
+    if idx.size == 0:
+        return out
+    licences, zones = areas_near(
+        session, v.site, st.camera, loc.lon[idx], loc.lat[idx], (st.mines_gen, st.zones_gen)
+    )
+    res = classify(
+        loc.lon[idx],
+        loc.lat[idx],
+        loc.east[idx],
+        loc.north[idx],
+        loc.cov[idx],
+        [objs[i]["class"] for i in idx],
+        t.date(),
+        licences,
+        zones,
+        cfg.mining_classes,
+    )
+    for i, r in zip(idx, res, strict=True):
+        out[i] = r
+    return out
+
+
+def _wants(objs: list[dict[str, Any]], loc: Located | None) -> list[Want]:
+    """What each object needs of a track."""
+    return [
+        Want(
+            o["class"],
+            o.get("track_id"),
+            (float(loc.lon[i]), float(loc.lat[i]))
+            if loc is not None and loc.status[i] == "located"
+            else None,
+        )
+        for i, o in enumerate(objs)
+    ]
+
+
+def _apply_rules(session: Session, state: RuleState, dets: list[DetRow], tracks: list[Any]) -> None:
+    """Run the alarm rule on each tracked detection, in batch order."""
+    with session.no_autoflush:
+        for det, track in zip(dets, tracks, strict=True):
+            if track is not None:
+                alarm = apply(state, track, det)
+                det.alarm_id = alarm.id if alarm else None
+        # the same columns for every track: the flush sends one executemany
+        for tr in {id(t): t for t in tracks if t is not None}.values():
+            for f in TRACK_FIELDS:
+                flag_modified(tr, f)
 
 
 def ingest(
@@ -203,100 +253,33 @@ def ingest(
     cam = st.camera
     _check(body, cam.image_width, cam.image_height, cfg.max_future_s)
     frame_id = body.get("frame_id")
-    if frame_id is not None:
-        f = session.get(Frame, frame_id)
-        if f is None or f.camera_id != cam.id:
-            raise InvalidError(f"camera {cam.id} has no frame {frame_id}", ["body", "frame_id"])
+    _check_frame(session, cam.id, frame_id)
     t: datetime = body["captured_at"]
     objs = body["objects"]
-    end_stale(session, t, cfg.rules.episode_timeout_s)
-    uv = np.array(
-        [o["ground_point"] or [(o["bbox"][0] + o["bbox"][2]) / 2, o["bbox"][3]] for o in objs],
-        float,
-    )
+    end_stale(session, t, cfg.rules.episode.episode_timeout_s)
+    uv = _ground_points(objs)
     v, loc, why = _locate(session, st, body, uv)
-    verdicts: list[Any] = [None] * len(objs)
-    if loc is not None and v is not None:
-        ok = np.array([s == "located" for s in loc.status])
-        if ok.any():
-            idx = np.flatnonzero(ok)
-            licences, zones = areas_near(
-                session, v.site, cam, loc.lon[idx], loc.lat[idx], (st.mines_gen, st.zones_gen)
-            )
-            res = classify(
-                loc.lon[idx],
-                loc.lat[idx],
-                loc.east[idx],
-                loc.north[idx],
-                loc.cov[idx],
-                [objs[i]["class"] for i in idx],
-                t.date(),
-                licences,
-                zones,
-                cfg.mining_classes,
-            )
-            for i, r in zip(idx, res, strict=True):
-                verdicts[i] = r
-    located_mask = [loc is not None and loc.status[i] == "located" for i in range(len(objs))]
-    wants = [
-        Want(
-            o["class"],
-            o.get("track_id"),
-            (float(loc.lon[i]), float(loc.lat[i])) if located_mask[i] and loc is not None else None,
-        )
-        for i, o in enumerate(objs)
-    ]
+    verdicts = _classify(session, st, v, loc, objs, t, cfg) if v and loc else [None] * len(objs)
     episodes: dict[int, list[Alarm]] = {}
-    tracks = resolve_tracks(session, v.site if v else None, cam.id, wants, t, cfg.rules, episodes)
+    site = v.site if v else None
+    tracks = resolve_tracks(session, site, cam.id, _wants(objs, loc), t, cfg.gates, episodes)
     dets = [
         _detection(cam.id, frame_id, t, body["ptz"], o, uv[i], loc, i, why, verdicts[i], tracks[i])
         for i, o in enumerate(objs)
     ]
     state = RuleState(session, tracks, cfg.rules, mine_rules(session, st.mines_gen), episodes)
-    with session.no_autoflush:
-        for det, track in zip(dets, tracks, strict=True):
-            if track is not None:
-                alarm = apply(state, track, det)
-                det.alarm_id = alarm.id if alarm else None
-        # the same columns for every track: the flush sends one executemany
-        for tr in {id(t): t for t in tracks if t is not None}.values():
-            for f in TRACK_STATE:
-                flag_modified(tr, f)
-    session.flush()
-    insert_rows(session, [d for d in dets if d.id is None])  # one statement, ids included
+    _apply_rules(session, state, dets, tracks)
+    session.flush()  # new alarms and the tracks, before the rows that name them
+    insert_rows(session, dets)  # one statement, ids included
+    state.announce()
     out = [_item(i, d) for i, d in enumerate(dets)]
     for item in out:
         if item["status"] == "located":
-            events.publish(session, "detection.located", {"camera_id": cam.id, **item})
+            events.publish(
+                session, EventType.DETECTION_LOCATED.value, {"camera_id": cam.id, **item}
+            )
     response = {"camera_id": cam.id, "captured_at": t.isoformat(), "detections": out}
     if key is not None:
-        session.add(
-            IdempotencyRecord(
-                actor=actor,
-                key=key,
-                body_sha256=body_hash(body),
-                status_code=201,
-                response=response,
-            )
-        )
+        idempotency.remember(session, actor, key, body, response)
     session.flush()
     return response
-
-
-def list_detections(
-    session: Session,
-    camera_id: int | None,
-    relation: str | None,
-    since: datetime | None,
-    cursor: str | None,
-    limit: int,
-) -> tuple[list[Detection], str | None]:
-    """Stored detections, newest first, filtered."""
-    stmt = select(Detection)
-    if camera_id is not None:
-        stmt = stmt.where(Detection.camera_id == camera_id)
-    if relation is not None:
-        stmt = stmt.where(Detection.relation == relation)
-    if since is not None:
-        stmt = stmt.where(Detection.captured_at >= since)
-    return paginate(session, stmt, Detection.id, cursor, limit, descending=True)

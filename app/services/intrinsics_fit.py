@@ -14,10 +14,12 @@ from sqlalchemy.orm import Session
 from app.errors import InvalidError
 from app.geo import images
 from app.geo.calib_report import intrinsics_report
+from app.geo.camera import Intrinsics, LinearZoom, ZoomStop, ZoomTable
 from app.geo.errors import GeoError
 from app.geo.patterns import Found, PatternSpec, find_pattern
 from app.geo.zhang import ZhangFlags, ZhangResult, calibrate, scale_to
 from app.services import calibrations as cal_service
+from app.services import camera_json
 from app.services.cameras import get_camera
 from app.services.views import geo_error
 
@@ -95,22 +97,27 @@ def run(
     return calibrate(views, size, flags, outlier_factor)
 
 
-def _merge(current: dict[str, Any] | None, stop: dict[str, Any], as_linear: bool) -> dict[str, Any]:
+def _merge(current: Intrinsics | None, stop: ZoomStop, as_linear: bool) -> Intrinsics:
     """The camera's intrinsics with this stop added (or replacing one at the same zoom)."""
     if as_linear:
-        z = stop["zoom"]
-        return {
-            "model": "linear_zoom",
-            "fx1": stop["fx"] / z,
-            "fy1": stop["fy"] / z,
-            "cx": stop["cx"],
-            "cy": stop["cy"],
-            "dist": stop["dist"],
-        }
-    stops = []
-    if current and current.get("model") == "zoom_table":
-        stops = [s for s in current["stops"] if abs(s["zoom"] - stop["zoom"]) > 1e-9]
-    return {"model": "zoom_table", "stops": sorted([*stops, stop], key=lambda s: s["zoom"])}
+        z = stop.zoom
+        return LinearZoom(stop.fx / z, stop.fy / z, stop.cx, stop.cy, stop.dist)
+    stops: list[ZoomStop] = []
+    if isinstance(current, ZoomTable):
+        stops = [s for s in current.stops if abs(s.zoom - stop.zoom) > 1e-9]
+    return ZoomTable(tuple(sorted([*stops, stop], key=lambda s: s.zoom)))
+
+
+def _checked(value: ZoomStop | Intrinsics) -> dict[str, Any]:
+    """The JSON form of a fitted value; 422 on `files` when it is outside the model's bounds."""
+    data = camera_json.dump(value)
+    try:
+        camera_json.parse(type(value), data, ())
+    except InvalidError as exc:
+        raise InvalidError(
+            f"the fit is outside the camera model's bounds ({exc.message})", ["body", "files"]
+        ) from exc
+    return data  # type: ignore[no-any-return]
 
 
 def fit_and_store(
@@ -133,10 +140,16 @@ def fit_and_store(
         scaled = scale_to(res, cam.image_width, cam.image_height)
     except GeoError as exc:
         raise geo_error(exc) from exc
-    stop = {"zoom": zoom, **scaled, "dist": res.dist}
+    fitted = ZoomStop(zoom, **scaled, dist=tuple(res.dist))
     active = cal_service.active_calibration(session, camera_id)
     base = cal_service.settings_of(active)
-    intrinsics = _merge(base.get("intrinsics"), stop, as_linear)
+    current = (
+        camera_json.intrinsics(base["intrinsics"], cam.image_width, cam.image_height)
+        if base.get("intrinsics")
+        else None
+    )
+    stop = _checked(fitted)
+    intrinsics = _checked(_merge(current, fitted, as_linear))
     summary = res.summary()
     report = intrinsics_report(res)
     out: dict[str, Any] = {"result": summary, "stop": stop, "intrinsics": intrinsics}

@@ -13,6 +13,7 @@ from sqlalchemy.orm import Session
 from app.db.alarm_models import Alarm
 from app.db.models import Camera, Mine
 from app.db.webhook_models import OutboxMessage, WebhookEndpoint
+from app.rules.kinds import EventType
 
 UPDATE_THROTTLE_S = 60.0
 PUBLIC = {"url": "http://127.0.0.1:8000"}  # set by the app: where receivers follow links
@@ -107,7 +108,7 @@ def alarm_event(session: Session, event_type: str, a: Alarm, force: bool = True)
     """Enqueue an alarm message; alarm.updated at most once a minute per alarm unless forced."""
     now = datetime.now(UTC)
     recent = a.last_webhook_at and now - a.last_webhook_at < timedelta(seconds=UPDATE_THROTTLE_S)
-    if event_type == "alarm.updated" and not force and recent:
+    if event_type == EventType.ALARM_UPDATED and not force and recent:
         return
     a.last_webhook_at = now
     enqueue(session, event_type, alarm_payload(session, a, PUBLIC["url"]), a.mine_id)
@@ -130,7 +131,7 @@ def camera_offline(session: Session, now: datetime, offline_s: float) -> int:
         last = c.last_activity_at.isoformat() if c.last_activity_at else None
         enqueue(
             session,
-            "camera.offline",
+            EventType.CAMERA_OFFLINE.value,
             {"camera": {"id": c.id, "name": c.name, "last_activity_at": last}},
         )
     return len(cams)

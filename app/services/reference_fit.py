@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict
 from typing import Any
 
 import numpy as np
@@ -17,6 +16,7 @@ from app.geo.datums import link_for
 from app.geo.errors import GeoError
 from app.geo.mount_fit import Problem, RefPoints, fit
 from app.services import calibrations as cal_service
+from app.services import camera_json
 from app.services.cameras import get_camera
 from app.services.datums import max_error_m, site_from_request
 from app.services.views import geo_error, site_for
@@ -29,10 +29,9 @@ def _intrinsics(
 ) -> tuple[Intrinsics, str]:
     """Starting intrinsics: given, else the active calibration's, else a 60° guess."""
     if body.get("intrinsics"):
-        stored = cal_service.normalize_intrinsics(body["intrinsics"], w, h)
-        return cal_service.intrinsics_model(stored), "request"
+        return camera_json.intrinsics(body["intrinsics"], w, h), "request"
     if base.get("intrinsics"):
-        return cal_service.intrinsics_model(base["intrinsics"]), "active calibration"
+        return camera_json.intrinsics(base["intrinsics"], w, h), "active calibration"
     if "focal_scale" not in free:
         raise InvalidError(
             "the camera has no intrinsics yet: calibrate them, send `intrinsics`, or add "
@@ -106,7 +105,8 @@ def fit_and_store(
     w, h = cam.image_width, cam.image_height
     free = list(dict.fromkeys(body["fit"]))
     intr, intr_from = _intrinsics(body, base, free, w, h)
-    mount = Mount(**{**base["mount"], **(body.get("initial_mount") or {})})
+    start = {**base["mount"], **(body.get("initial_mount") or {})}
+    mount: Mount = camera_json.parse(Mount, start, ("body", "initial_mount"))
     site = site_for(session, cam, active)
     datum = _to_wgs84(session, body)
     pts = _points(body, w, h)
@@ -127,7 +127,7 @@ def fit_and_store(
     summary["intrinsics_from"] = intr_from
     summary["heights_from_dem"] = [int(i) for i in np.flatnonzero(missing)]
     summary["datum_transformation"] = datum
-    intrinsics = cal_service.intrinsics_json(res.intr)
+    intrinsics = camera_json.dump(res.intr)
     out: dict[str, Any] = {"fit": summary, "calibration": None}
     if not body.get("save", True):
         return out
@@ -139,7 +139,7 @@ def fit_and_store(
     data = {
         **base,
         "intrinsics": intrinsics,
-        "mount": asdict(res.mount),
+        "mount": camera_json.dump(res.mount),
         "position": res.position or base.get("position"),
         "calibration_sigma_deg": min(max(angular, 0.005), 10.0),
     }

@@ -138,7 +138,8 @@ def _num(v: float) -> float | None:
 
 
 def locate_points(v: View, points: list[list[float]]) -> list[dict[str, Any]]:
-    """Ground position of each pixel."""
+    """Ground position of each pixel: `range_m` slant and `ground_distance_m` horizontal
+    distance from the camera (`distance_m`: deprecated alias of ground_distance_m)."""
     try:
         uv = check_pixels(v.model, np.asarray(points, float))
     except GeoError as exc:
@@ -155,7 +156,8 @@ def locate_points(v: View, points: list[list[float]]) -> list[dict[str, Any]]:
                 "longitude": _num(loc.lon[i]),
                 "height_m": _num(loc.height[i]),
                 "range_m": _num(loc.range_m[i]),
-                "distance_m": _num(loc.distance_m[i]),
+                "ground_distance_m": _num(loc.distance_m[i]),
+                "distance_m": _num(loc.distance_m[i]),  # deprecated alias, one release
                 "incidence_deg": _num(loc.incidence_deg[i]),
                 "grazing": bool(loc.grazing[i]) if ok else None,
                 "uncertainty": {

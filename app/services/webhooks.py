@@ -14,18 +14,11 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.db import audit
+from app.db.lookup import delete_audited, get_or_404
 from app.db.pagination import paginate
 from app.db.webhook_models import DeliveryAttempt, OutboxMessage, WebhookEndpoint
 from app.errors import ConflictError, InvalidError, NotFoundError
 from app.services import netguard, outbox
-
-EVENT_TYPES = (
-    "alarm.raised",
-    "alarm.updated",
-    "alarm.acknowledged",
-    "alarm.resolved",
-    "camera.offline",
-)
 
 
 def new_secret() -> str:
@@ -79,10 +72,7 @@ def create(
 
 def get(session: Session, webhook_id: int) -> WebhookEndpoint:
     """One endpoint or 404."""
-    ep = session.get(WebhookEndpoint, webhook_id)
-    if ep is None:
-        raise NotFoundError(f"no webhook {webhook_id}")
-    return ep
+    return get_or_404(session, WebhookEndpoint, webhook_id, "webhook")
 
 
 def list_all(session: Session) -> list[WebhookEndpoint]:
@@ -115,8 +105,7 @@ def update(
 def delete(session: Session, webhook_id: int, actor: str) -> None:
     """Remove an endpoint with its outbox and log."""
     ep = get(session, webhook_id)
-    session.delete(ep)
-    audit.record(session, actor, "webhook.delete", "webhook", webhook_id, {"url": ep.url})
+    delete_audited(session, ep, actor, "webhook.delete", "webhook", {"url": ep.url})
 
 
 def rotate(
@@ -140,22 +129,31 @@ def signing_secrets(ep: WebhookEndpoint, now: datetime) -> list[str]:
     return out
 
 
+def _newest_first(
+    session: Session,
+    model: type[DeliveryAttempt] | type[OutboxMessage],
+    webhook_id: int,
+    cursor: str | None,
+    limit: int,
+) -> tuple[list[Any], str | None]:
+    """One page of an endpoint's rows of `model` (404 without the endpoint), newest first."""
+    get(session, webhook_id)
+    stmt = select(model).where(model.endpoint_id == webhook_id)
+    return paginate(session, stmt, model.id, cursor, limit, descending=True)
+
+
 def attempts(
     session: Session, webhook_id: int, cursor: str | None, limit: int
 ) -> tuple[list[DeliveryAttempt], str | None]:
     """Every delivery attempt of an endpoint, newest first."""
-    get(session, webhook_id)
-    stmt = select(DeliveryAttempt).where(DeliveryAttempt.endpoint_id == webhook_id)
-    return paginate(session, stmt, DeliveryAttempt.id, cursor, limit, descending=True)
+    return _newest_first(session, DeliveryAttempt, webhook_id, cursor, limit)
 
 
 def messages(
     session: Session, webhook_id: int, cursor: str | None, limit: int
 ) -> tuple[list[OutboxMessage], str | None]:
     """The outbox of an endpoint, newest first."""
-    get(session, webhook_id)
-    stmt = select(OutboxMessage).where(OutboxMessage.endpoint_id == webhook_id)
-    return paginate(session, stmt, OutboxMessage.id, cursor, limit, descending=True)
+    return _newest_first(session, OutboxMessage, webhook_id, cursor, limit)
 
 
 def resend(session: Session, webhook_id: int, message_id: int, actor: str) -> OutboxMessage:

@@ -3,6 +3,7 @@
 import { api, describe } from "./api.js";
 import { el, when } from "./dom.js";
 import { datumLabel, reload as reloadSites } from "./sites.js";
+import { terms } from "./vocab.js";
 
 const pairs = [];
 let pending = null; // a picked pixel waiting for its map point
@@ -62,7 +63,9 @@ export function pickMap(lat, lon) {
   return true;
 }
 
-export function initAdmin(state) {
+export function initAdmin() {
+  const types = document.querySelector("#hook-form input[name=types]");
+  types.title = `event types, comma-separated: * or ${terms("webhook_events").map((t) => t.value).join(", ")}`;
   form("user-form", async (f) => api("/users", { method: "POST", body: { username: f.get("username"), role: f.get("role"), password: f.get("password") } }));
   form("key-form", async (f) => {
     const k = await api("/api-keys", { method: "POST", body: { name: f.get("name"), scopes: f.get("scopes").split(",").map((s) => s.trim()) } });

@@ -3,6 +3,7 @@
 import { api } from "./api.js";
 import { el, when } from "./dom.js";
 import { showAlarm } from "./map.js";
+import { capitalised, label, terms } from "./vocab.js";
 
 const rows = new Map();
 let state;
@@ -21,12 +22,16 @@ function row(a, fresh) {
     actions.append(el("button", { class: "ack", onclick: () => act(a.id, "acknowledge") }, "Acknowledge"));
   }
   if (a.status !== "resolved") {
-    actions.append(el("button", { class: "resolve", onclick: () => act(a.id, "resolve", "confirmed") }, "Confirm"));
-    actions.append(el("button", { class: "false", onclick: () => act(a.id, "resolve", "false_positive") }, "False positive"));
+    // one button per disposition the server knows (confirmed, false positive, …)
+    for (const d of terms("dispositions")) {
+      actions.append(el("button", { class: "resolve", "data-disposition": d.value, onclick: () => act(a.id, "resolve", d.value) },
+        capitalised(d.value)));
+    }
   }
   const out = a.max_distance_outside_m == null ? "" : `${Math.round(a.max_distance_outside_m)} m`;
   return el("tr", { "data-alarm": a.id, class: fresh ? "new" : "" },
-    el("td", {}, el("a", { class: "open-detail", onclick: () => state.openDetail(a.id) }, a.id)), el("td", {}, a.kind), el("td", { class: `st-${a.status}` }, a.status),
+    el("td", {}, el("a", { class: "open-detail", onclick: () => state.openDetail(a.id) }, a.id)), el("td", { "data-kind": a.kind }, label(a.kind)),
+    el("td", { class: `st-${a.status}`, "data-status": a.status }, label(a.status)),
     el("td", {}, mine), el("td", {}, cam), el("td", {}, when(a.opened_at)),
     el("td", {}, when(a.last_seen_at)), el("td", {}, out), actions);
 }
@@ -102,11 +107,20 @@ async function reload() {
   await page();
 }
 
+// a filter's choices: "any", then [value, text] pairs; the chosen one is kept if still there
+function choices(id, pairs) {
+  const select = document.getElementById(id);
+  const was = select.value;
+  select.replaceChildren(el("option", { value: "" }, "any"), ...pairs.map(([value, text]) => el("option", { value }, text)));
+  if (pairs.some(([value]) => String(value) === was)) select.value = was;
+}
+
 export async function loadAlarms(s) {
   state = s;
-  const opt = (m) => el("option", { value: m.id }, m.name);
-  document.getElementById("f-mine").replaceChildren(el("option", { value: "" }, "any"), ...[...s.mines.values()].map(opt));
-  document.getElementById("f-camera").replaceChildren(el("option", { value: "" }, "any"), ...[...s.cameras.values()].map(opt));
+  choices("f-status", terms("alarm_statuses").map((t) => [t.value, t.label]));
+  choices("f-kind", terms("alarm_kinds").map((t) => [t.value, t.label]));
+  choices("f-mine", [...s.mines.values()].map((m) => [m.id, m.name]));
+  choices("f-camera", [...s.cameras.values()].map((c) => [c.id, c.name]));
   for (const id of ["f-status", "f-kind", "f-mine", "f-camera", "f-since", "f-until"]) {
     document.getElementById(id).onchange = reload;
   }

@@ -9,6 +9,7 @@ import { drawChart } from "./charts.js";
 import { initAdmin, pickMap } from "./admin.js";
 import { initSites, takeMapClick } from "./sites.js";
 import { editing } from "./editor.js";
+import { loadVocabulary } from "./vocab.js";
 
 const state = {};
 
@@ -64,6 +65,7 @@ async function start(me) {
   who.replaceChildren(el("span", {}, `${me.name} (${me.role ?? me.kind})`),
     el("button", { id: "signout", onclick: async () => { await api("/auth/logout", { method: "POST" }); location.reload(); } }, "Sign out"));
   for (const b of document.querySelectorAll("#tabs button")) b.onclick = () => show(b.dataset.tab);
+  await loadVocabulary(); // legends, filters and labels are built from it
   await initMap(state);
   const sel = document.getElementById("cam-select");
   for (const c of state.cameras.values()) sel.append(el("option", { value: c.id }, c.name));
@@ -75,7 +77,7 @@ async function start(me) {
   const admin = (me.scopes ?? []).includes("admin");
   document.getElementById("admin-tab").hidden = !admin;
   document.body.classList.toggle("can-operate", admin || (me.scopes ?? []).includes("operate"));
-  if (admin) await Promise.all([initAdmin(state), initSites(state)]);
+  if (admin) await Promise.all([initAdmin(), initSites(state)]);
   getMap().on("click", async (e) => {
     const { lat, lng } = e.latlng;
     if (editing() || takeMapClick(lat, lng) || pickMap(lat, lng) || !state.shownFrame) return;

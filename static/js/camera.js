@@ -2,32 +2,35 @@
 // horizon and skyline, and the detection boxes drawn on a canvas.
 import { api } from "./api.js";
 import { el } from "./dom.js";
-import { markPoint, RELATION } from "./map.js";
+import { markPoint } from "./map.js";
 import { pickPixel } from "./admin.js";
+import { colour, overlayColour, relationColour } from "./palette.js";
+import { label } from "./vocab.js";
 
-const COLORS = { licensed_area: "#54d18a", restricted_zone: "#c77dff" };
 function drawDetections(ctx, dets) {
   // boxes of the detections sent with (or near) this frame, coloured by relation
   ctx.setLineDash([]);
   ctx.font = "18px system-ui";
   for (const d of dets) {
     const [x1, y1, x2, y2] = d.bbox;
-    ctx.strokeStyle = RELATION[d.relation] ?? "#fff";
+    const c = relationColour(d.relation);
+    ctx.strokeStyle = c;
     ctx.lineWidth = 2;
     ctx.strokeRect(x1, y1, x2 - x1, y2 - y1);
-    const dist = d.distance_m == null ? "" : ` ${d.distance_m > 0 ? "+" : ""}${Math.round(d.distance_m)} m`;
-    const label = `${d.class} ${d.relation}${dist}`;
-    ctx.fillStyle = "rgba(0,0,0,.6)";
-    ctx.fillRect(x1, y1 - 22, ctx.measureText(label).width + 8, 20);
-    ctx.fillStyle = RELATION[d.relation] ?? "#fff";
-    ctx.fillText(label, x1 + 4, y1 - 7);
+    const b = d.boundary_distance_m ?? d.distance_m; // signed distance to the licence edge
+    const dist = b == null ? "" : ` ${b > 0 ? "+" : ""}${Math.round(b)} m`;
+    const text = `${d.class} ${label(d.relation)}${dist}`;
+    ctx.fillStyle = colour("label-bg");
+    ctx.fillRect(x1, y1 - 22, ctx.measureText(text).width + 8, 20);
+    ctx.fillStyle = c;
+    ctx.fillText(text, x1 + 4, y1 - 7);
   }
 }
 
 function drawHorizon(ctx, ov) {
   // the level line through the camera (dotted) and where the terrain meets the sky
   ctx.lineWidth = 1.5;
-  ctx.strokeStyle = "rgba(124,196,255,.9)";
+  ctx.strokeStyle = colour("horizon");
   ctx.setLineDash([2, 6]);
   for (const line of ov.horizon ?? []) {
     ctx.beginPath();
@@ -35,7 +38,7 @@ function drawHorizon(ctx, ov) {
     ctx.stroke();
   }
   ctx.setLineDash([]);
-  ctx.strokeStyle = "rgba(255,255,255,.55)";
+  ctx.strokeStyle = colour("skyline");
   ctx.beginPath();
   const gap = (1.6 * ov.image_width) / 63; // columns are ~W/63 apart; a wider gap is a break
   let prev = -Infinity;
@@ -50,7 +53,7 @@ export function markPixel(u, v) {
   // a crosshair where a map point falls in the picture
   const ctx = document.getElementById("cam-canvas").getContext("2d");
   ctx.setLineDash([]);
-  ctx.strokeStyle = "#ffc04d";
+  ctx.strokeStyle = colour("picked");
   ctx.lineWidth = 3;
   ctx.beginPath();
   ctx.moveTo(u - 20, v); ctx.lineTo(u + 20, v); ctx.moveTo(u, v - 20); ctx.lineTo(u, v + 20);
@@ -76,7 +79,7 @@ export async function showCamera(state, id) {
   ctx.clearRect(0, 0, f.width, f.height);
   const ov = await api(`/cameras/${id}/overlay?${new URLSearchParams(f.ptz)}`);
   for (const item of ov.items) {
-    ctx.strokeStyle = COLORS[item.kind] ?? "#fff";
+    ctx.strokeStyle = overlayColour(item.kind);
     ctx.lineWidth = 3;
     for (const line of item.polylines) {
       for (let i = 0; i + 1 < line.points.length; i++) {

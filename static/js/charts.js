@@ -1,11 +1,12 @@
 // Alarms per day per mine, last 30 days: stacked bars on a canvas; the legend is DOM text.
 import { api } from "./api.js";
 import { el } from "./dom.js";
-
-const PALETTE = ["#ff5a5a", "#ffc04d", "#54d18a", "#7cc4ff", "#c77dff", "#ff8fb1", "#9aa5ad"];
+import { colour, seriesColours } from "./palette.js";
 
 export async function drawChart(state) {
   const st = await api("/stats/alarms?days=30");
+  const palette = seriesColours();
+  const series = (k) => palette[k % palette.length];
   const c = document.getElementById("chart");
   const ctx = c.getContext("2d");
   ctx.clearRect(0, 0, c.width, c.height);
@@ -14,19 +15,19 @@ export async function drawChart(state) {
   const top = Math.max(1, ...totals);
   const pad = 30;
   const bw = (c.width - 2 * pad) / n;
-  ctx.fillStyle = "#9fb3c3";
+  ctx.fillStyle = colour("chart-text");
   ctx.font = "12px system-ui";
   ctx.fillText(String(top), 4, pad);
   st.days.forEach((day, i) => {
     let y = c.height - pad;
     st.series.forEach((s, k) => {
       const h = (s.counts[i] / top) * (c.height - 2 * pad);
-      ctx.fillStyle = PALETTE[k % PALETTE.length];
+      ctx.fillStyle = series(k);
       ctx.fillRect(pad + i * bw + 2, y - h, bw - 4, h);
       y -= h;
     });
     if (i % 5 === 0 || i === n - 1) {
-      ctx.fillStyle = "#9fb3c3";
+      ctx.fillStyle = colour("chart-text");
       ctx.fillText(day.slice(5), pad + i * bw, c.height - 8);
     }
   });
@@ -34,6 +35,6 @@ export async function drawChart(state) {
   legend.replaceChildren(...st.series.map((s, k) => {
     const name = s.mine_id == null ? "no mine" : state.mines.get(s.mine_id)?.name ?? `#${s.mine_id}`;
     return el("li", { "data-series": s.mine_id ?? "none" },
-      el("span", { class: "sw", style: `background:${PALETTE[k % PALETTE.length]}` }), `${name}: ${s.total}`);
+      el("span", { class: "sw", style: `background:${series(k)}` }), `${name}: ${s.total}`);
   }));
 }

@@ -4,6 +4,8 @@ import * as L from "/static/vendor/leaflet/leaflet-src.esm.js";
 import { api } from "./api.js";
 import { el, when } from "./dom.js";
 import { ellipse } from "./geo.js";
+import { colour } from "./palette.js";
+import { label } from "./vocab.js";
 
 let mini;
 let group;
@@ -11,7 +13,7 @@ let group;
 export async function showDetail(id) {
   const d = await api(`/alarms/${id}`);
   const a = d.alarm;
-  document.getElementById("detail-title").textContent = `Alarm ${a.id}: ${a.kind} (${a.status})`;
+  document.getElementById("detail-title").textContent = `Alarm ${a.id}: ${label(a.kind)} (${label(a.status)})`;
   const img = document.getElementById("detail-evidence");
   const none = document.getElementById("detail-noevidence");
   img.hidden = !d.evidence_url;
@@ -22,10 +24,10 @@ export async function showDetail(id) {
     group = L.featureGroup().addTo(mini);
   }
   group.clearLayers();
-  L.circleMarker([a.latitude, a.longitude], { radius: 6, color: "#ff5a5a" }).addTo(group);
-  if (a.uncertainty) L.polygon(ellipse(a.latitude, a.longitude, a.uncertainty), { color: "#ffc04d", weight: 1 }).addTo(group);
+  L.circleMarker([a.latitude, a.longitude], { radius: 6, color: colour("alarm") }).addTo(group);
+  if (a.uncertainty) L.polygon(ellipse(a.latitude, a.longitude, a.uncertainty), { color: colour("picked"), weight: 1 }).addTo(group);
   const path = d.track_path.coordinates.map(([lon, lat]) => [lat, lon]);
-  if (path.length > 1) L.polyline(path, { color: "#7cc4ff" }).addTo(group);
+  if (path.length > 1) L.polyline(path, { color: colour("track") }).addTo(group);
   const ol = document.getElementById("detail-audit");
   ol.replaceChildren(...d.audit.map((e) => el("li", {}, `${when(e.at)} ${e.actor} ${e.action}`,
     e.details?.note ? ` — ${e.details.note}` : "")));

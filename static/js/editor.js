@@ -4,6 +4,7 @@
 import * as L from "/static/vendor/leaflet/leaflet-src.esm.js";
 import { el } from "./dom.js";
 import { getMap, editLayer } from "./map.js";
+import { colour } from "./palette.js";
 
 let session = null;
 
@@ -12,7 +13,7 @@ export function editing() { return session !== null; }
 const handle = (cls) => L.divIcon({ className: "", html: `<div class="${cls}"></div>`, iconSize: [12, 12] });
 
 function drawPart(layer, ring, closed) {
-  if (ring.length >= 2) L.polygon(ring, { color: "#ffc04d", weight: 2, dashArray: "4 4", fillOpacity: 0.1 }).addTo(layer);
+  if (ring.length >= 2) L.polygon(ring, { color: colour("editing"), weight: 2, dashArray: "4 4", fillOpacity: 0.1 }).addTo(layer);
   ring.forEach((ll, i) => {
     const m = L.marker(ll, { draggable: true, icon: handle("vertex"), title: `vertex ${i + 1}` }).addTo(layer);
     m.on("drag", (e) => { ring[i] = e.target.getLatLng(); });

@@ -5,22 +5,32 @@ import * as L from "/static/vendor/leaflet/leaflet-src.esm.js";
 import { api } from "./api.js";
 import { el } from "./dom.js";
 import { ellipse, wedge } from "./geo.js";
+import { colour, hasRelationColour, relationColour } from "./palette.js";
+import { label, terms } from "./vocab.js";
 
 let map;
 const layers = {};
 const cameraViews = new Map(); // camera id -> { key, shapes: [footprint, wedge] }
 const alarmMarkers = new Map(); // open alarm id -> { marker, mineId }
 const mineShapes = new Map(); // mine id -> { layer, mine }
-export const RELATION = {
-  inside: "#54d18a", near_boundary: "#ffc04d", cross_border: "#ff5a5a", illegal_mining: "#ff5a5a",
-  expired_licence: "#ff8fb1", restricted_zone: "#c77dff", uncertain: "#9fb3c3", ignored: "#9fb3c3",
-};
 const RECENT_MIN = 60; // detections of the last hour are drawn
 
 function mineStyle(m, openMines) {
-  if (openMines.has(m.id)) return { color: "#ff5a5a", weight: 3, fillOpacity: 0.25 };
-  if (!m.licence_valid_today) return { color: "#9aa5ad", weight: 2, dashArray: "6 4", fillOpacity: 0.1 };
-  return { color: "#54d18a", weight: 2, fillOpacity: 0.15 };
+  if (openMines.has(m.id)) return { color: colour("mine-alarm"), weight: 3, fillOpacity: 0.25 };
+  if (!m.licence_valid_today) return { color: colour("mine-expired"), weight: 2, dashArray: "6 4", fillOpacity: 0.1 };
+  return { color: colour("mine-valid"), weight: 2, fillOpacity: 0.15 };
+}
+
+// the key to the detection colours: every relation of the vocabulary that has a colour
+function legend() {
+  const box = el("div", { class: "map-legend", id: "map-legend" }, el("strong", {}, "Detections"));
+  for (const t of terms("relations").filter((r) => hasRelationColour(r.value))) {
+    box.append(el("div", { "data-relation": t.value },
+      el("span", { class: "sw", style: `background:${relationColour(t.value)}` }), t.label));
+  }
+  const control = L.control({ position: "bottomleft" });
+  control.onAdd = () => { L.DomEvent.disableClickPropagation(box); return box; };
+  return control;
 }
 
 export async function initMap(state) {
@@ -45,6 +55,7 @@ export async function initMap(state) {
     "Licensed areas": layers.mines, "Restricted zones": layers.zones, "Cameras": layers.cameras,
     "Camera footprints": layers.footprints, "Detections, last hour": layers.detections, "Open alarms": layers.alarms,
   }).addTo(map);
+  legend().addTo(map);
   await refreshMap(state);
   const shown = [...layers.mines.getLayers(), ...layers.cameras.getLayers()];
   if (shown.length) map.fitBounds(L.featureGroup(shown).getBounds().pad(0.2));
@@ -75,7 +86,7 @@ export async function refreshMap(state) {
       m.name, " ", el("small", {}, m.licence_no), state_ ? el("small", { class: "warn" }, ` ${state_}`) : ""));
   }
   for (const z of zones.items) {
-    L.geoJSON(z.area, { style: { color: "#c77dff", weight: 2, fillOpacity: 0.15 } })
+    L.geoJSON(z.area, { style: { color: colour("zone"), weight: 2, fillOpacity: 0.15 } })
       .bindTooltip(() => el("span", {}, z.name)).addTo(layers.zones);
   }
   const clist = document.getElementById("camera-list");
@@ -86,7 +97,7 @@ export async function refreshMap(state) {
 }
 
 async function drawCamera(c, clist) {
-  L.circleMarker([c.latitude, c.longitude], { radius: 7, color: "#7cc4ff", fillOpacity: 0.9, className: "camera-marker" })
+  L.circleMarker([c.latitude, c.longitude], { radius: 7, color: colour("camera"), fillOpacity: 0.9, className: "camera-marker" })
     .bindTooltip(() => el("span", {}, c.name)).addTo(layers.cameras);
   clist.append(el("li", { "data-camera": c.id }, c.name, el("small", { class: "muted view" })));
   let f;
@@ -115,9 +126,9 @@ export async function showCameraView(c, ptz) {
     for (const s of entry.shapes) s.remove();
     const p = fp.properties;
     entry.shapes = [
-      L.geoJSON(fp, { style: { color: "#7cc4ff", weight: 1, fillOpacity: 0.08 } }).addTo(layers.footprints),
+      L.geoJSON(fp, { style: { color: colour("camera"), weight: 1, fillOpacity: 0.08 } }).addTo(layers.footprints),
       L.polygon(wedge(c.latitude, c.longitude, p.azimuth_deg, p.hfov_deg, Math.min(c.max_range_m, 1500)),
-        { color: "#7cc4ff", weight: 2, fillOpacity: 0.35, className: "camera-wedge" })
+        { color: colour("camera"), weight: 2, fillOpacity: 0.35, className: "camera-wedge" })
         .bindTooltip(() => el("span", {}, `${c.name}: looking ${Math.round(p.azimuth_deg)}°, ${p.hfov_deg.toFixed(1)}° wide`))
         .addTo(layers.cameras),
     ];
@@ -134,8 +145,10 @@ export async function refreshDetections() {
   layers.detections.clearLayers();
   for (const d of dets) {
     if (d.latitude == null) continue;
-    L.circleMarker([d.latitude, d.longitude], { radius: 4, weight: 1, color: "#000", fillColor: RELATION[d.relation] ?? "#fff", fillOpacity: 0.9, className: "det-marker" })
-      .bindTooltip(() => el("span", {}, `${d.class} ${d.relation} ${new Date(d.captured_at).toLocaleTimeString()}`))
+    L.circleMarker([d.latitude, d.longitude], {
+      radius: 4, weight: 1, color: colour("detection-outline"), fillColor: relationColour(d.relation),
+      fillOpacity: 0.9, className: "det-marker",
+    }).bindTooltip(() => el("span", {}, `${d.class} ${label(d.relation)} ${new Date(d.captured_at).toLocaleTimeString()}`))
       .addTo(layers.detections);
   }
 }
@@ -154,7 +167,7 @@ export function showAlarm(a) {
   if (a.status === "open" && a.latitude != null) {
     const icon = L.divIcon({ className: "", html: '<div class="alarm-marker"></div>', iconSize: [14, 14] });
     const marker = L.marker([a.latitude, a.longitude], { icon, title: `alarm ${a.id}` })
-      .bindTooltip(() => el("span", {}, `alarm ${a.id}: ${a.kind}`)).addTo(layers.alarms);
+      .bindTooltip(() => el("span", {}, `alarm ${a.id}: ${label(a.kind)}`)).addTo(layers.alarms);
     alarmMarkers.set(a.id, { marker, mineId: a.mine_id });
   }
   restyle();
@@ -164,8 +177,8 @@ function addAlarmMarker(a) { showAlarm({ ...a, status: "open" }); }
 
 export function markPoint(lat, lon, u) {
   layers.picked.clearLayers();
-  L.circleMarker([lat, lon], { radius: 6, color: "#ffc04d", className: "picked-point" }).addTo(layers.picked);
-  if (u) L.polygon(ellipse(lat, lon, u), { color: "#ffc04d", weight: 1, fillOpacity: 0.15 }).addTo(layers.picked);
+  L.circleMarker([lat, lon], { radius: 6, color: colour("picked"), className: "picked-point" }).addTo(layers.picked);
+  if (u) L.polygon(ellipse(lat, lon, u), { color: colour("picked"), weight: 1, fillOpacity: 0.15 }).addTo(layers.picked);
 }
 
 export function getMap() { return map; }

@@ -7,8 +7,9 @@ from pathlib import Path
 
 import httpx
 
+from app.rules.kinds import vocabulary
 from tests.browser.conftest import SHOTS, sign_in
-from tests.conftest import ADMIN
+from tests.conftest import ADMIN, ROOT
 from tests.ingest_helpers import make_site, post_frame, raise_alarm, t0
 from tests.servers import running_server, server_env
 
@@ -216,6 +217,20 @@ def test_alarm_filters_paging_and_wall_screen(browser, tmp_path: Path) -> None: 
             "[...document.querySelectorAll('.leaflet-image-layer')].every(i => i.complete)"
         )
         page.screenshot(path=str(SHOTS / "wall-map-1080p.png"))
+        # the legend and the filters come from the server's vocabulary, in its labels
+        vocab = vocabulary()
+        css = (ROOT / "static" / "app.css").read_text()
+        coloured = [t for t in vocab["relations"] if f"--relation-{t['value']}:" in css]
+        legend = page.locator("#map-legend [data-relation]")
+        assert [e.get_attribute("data-relation") for e in legend.all()] == [
+            t["value"] for t in coloured
+        ]
+        assert [e.inner_text().strip() for e in legend.all()] == [t["label"] for t in coloured]
+        assert "cross_border" in [t["value"] for t in coloured]
+        for sel, group in (("#f-kind", "alarm_kinds"), ("#f-status", "alarm_statuses")):
+            opts = page.locator(f"{sel} option")
+            got = [(o.get_attribute("value"), o.inner_text()) for o in opts.all()]
+            assert got == [("", "any")] + [(t["value"], t["label"]) for t in vocab[group]]
         page.click("button[data-tab=alarms]")
         rows = page.locator("#alarm-table tr[data-alarm]")
         assert rows.count() == 2 and page.locator("#alarm-more").is_visible()

@@ -69,7 +69,9 @@ def test_sign_in_map_live_alarm_workflow_and_camera_view(browser, tmp_path: Path
         alarm_id = raise_alarm(c, s, "ui", at=shot_at)["alarm_id"]
         row = page.locator(f"tr[data-alarm='{alarm_id}']")
         row.wait_for(timeout=2000)  # live over /events, no reload
-        assert "cross_border" in row.inner_text() and "open" in row.inner_text()
+        # kind and status as the vocabulary labels them, the wire values in attributes
+        assert "cross-border" in row.inner_text() and "open" in row.inner_text()
+        assert row.locator("td[data-kind='cross_border']").count() == 1
         assert page.inner_text("#alarm-count") == "1 shown"  # the live row is counted
         # on the map: a marker, the mine turns red, the badge counts it
         assert page.locator(".alarm-marker").count() == 1
@@ -77,7 +79,7 @@ def test_sign_in_map_live_alarm_workflow_and_camera_view(browser, tmp_path: Path
         assert page.locator(".leaflet-overlay-pane path[stroke='#ff5a5a']").count() == 1
         row.locator("button.ack").click()
         page.locator(f"tr[data-alarm='{alarm_id}'] .st-acknowledged").wait_for(timeout=5000)
-        page.locator(f"tr[data-alarm='{alarm_id}'] button.false").click()
+        page.locator(f"tr[data-alarm='{alarm_id}'] button[data-disposition=false_positive]").click()
         page.locator(f"tr[data-alarm='{alarm_id}'] .st-resolved").wait_for(timeout=5000)
         page.wait_for_function("document.querySelectorAll('.alarm-marker').length === 0")
         assert page.inner_text("#open-count") == "0"
@@ -247,9 +249,20 @@ def test_admin_pages_and_roles(browser, tmp_path: Path) -> None:  # type: ignore
         )
         assert "needs at least 2 points" in page.inner_text("#rp-result")
         page.screenshot(path=str(SHOTS / "admin.png"))
-        # a viewer: no admin tab, no workflow buttons
+        # a viewer: no admin tab, no workflow buttons. Their page gets another colour for
+        # cross-border detections: the map and its legend take it from the CSS palette
         viewer = browser.new_page()
-        sign_in(viewer, base, "vera", "a long enough password")
+        viewer.goto(f"{base}/")
+        viewer.evaluate(
+            "document.documentElement.style.setProperty('--relation-cross_border', '#123456')"
+        )
+        viewer.fill("input[name=username]", "vera")
+        viewer.fill("input[name=password]", "a long enough password")
+        viewer.click("button[type=submit]")
+        viewer.wait_for_selector("body[data-ready='1']", timeout=15000)
+        assert viewer.locator("path.det-marker").get_attribute("fill") == "#123456"
+        swatch = viewer.locator("#map-legend [data-relation=cross_border] .sw")
+        assert swatch.evaluate("e => getComputedStyle(e).backgroundColor") == "rgb(18, 52, 86)"
         viewer.click("button[data-tab=alarms]")
         assert viewer.locator("#admin-tab").is_hidden()
         assert viewer.locator("#alarm-table tr[data-alarm]").count() == 1

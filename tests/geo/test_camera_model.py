@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from app.geo.camera import CameraModel, Intrinsics, Mount, ZoomStop, rotation
+from app.geo.camera import CameraModel, Intrinsics, LinearZoom, Mount, ZoomStop, ZoomTable, rotation
 from app.geo.errors import GeoError
 
 
@@ -43,9 +43,7 @@ def test_mount_tilt_leans_the_pan_axis() -> None:
 
 
 def test_zoom_table_interpolates_focal_length_in_log_space() -> None:
-    t = Intrinsics(
-        "zoom_table", (ZoomStop(1, 1000, 1000, 960, 540), ZoomStop(4, 4000, 4000, 964, 540))
-    )
+    t = ZoomTable((ZoomStop(1, 1000, 1000, 960, 540), ZoomStop(4, 4000, 4000, 964, 540)))
     k, _ = t.at(2.0)
     assert k[0, 0] == pytest.approx(2000.0)  # f ∝ zoom is exact in log-log space
     assert k[0, 2] == pytest.approx(961.3333333)
@@ -57,8 +55,7 @@ def test_zoom_table_interpolates_focal_length_in_log_space() -> None:
 
 @pytest.mark.parametrize("zoom", [1.0, 2.5, 9.0])
 def test_pixel_ray_pixel_round_trip_with_distortion(zoom: float) -> None:
-    intr = Intrinsics(
-        "zoom_table",
+    intr = ZoomTable(
         (
             ZoomStop(1, 1500, 1495, 959.5, 539.5, (-0.32, 0.12, 0.0008, -0.0005, -0.02)),
             ZoomStop(10, 15000, 14950, 961.0, 541.0, (-0.05, 0.01, 0.0, 0.0, 0.0)),
@@ -73,3 +70,23 @@ def test_pixel_ray_pixel_round_trip_with_distortion(zoom: float) -> None:
     back, depth = cam.project_enu(rays * 1234.5)
     assert (depth > 0).all()
     assert np.abs(back - uv).max() < 0.01
+
+
+def test_intrinsics_models_keep_their_invariants() -> None:
+    """Zooms increase, at most 5 distortion coefficients (fewer are padded with zeros); both
+    models scale their focal lengths and describe themselves as stops."""
+    stop = ZoomStop(1, 1000, 1000, 960, 540, (-0.1, 0.01))
+    assert stop.dist == (-0.1, 0.01, 0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="strictly increasing"):
+        ZoomTable((ZoomStop(2, 100, 100, 1, 1), ZoomStop(1, 100, 100, 1, 1)))
+    with pytest.raises(ValueError, match="at least one"):
+        ZoomTable(())
+    with pytest.raises(ValueError, match="at most 5"):
+        Intrinsics.linear(1800, 1800, 959.5, 539.5, (0, 0, 0, 0, 0, 0))
+    lin = Intrinsics.linear(1800, 1790, 959.5, 539.5, (0.1,))
+    assert isinstance(lin, LinearZoom) and lin.model == "linear_zoom"
+    assert lin.stops == (ZoomStop(1.0, 1800, 1790, 959.5, 539.5, (0.1, 0, 0, 0, 0)),)
+    assert lin.scaled(2.0).at(3.0)[0][1, 1] == pytest.approx(3 * 2 * 1790)
+    table = ZoomTable((stop, ZoomStop(4, 4000, 4000, 964, 540)))
+    assert table.scaled(0.5).at(4.0)[0][0, 0] == pytest.approx(2000.0)
+    assert table.zoom_range() == (1, 4) and lin.zoom_range() == (1e-3, 1e4)

@@ -1,4 +1,6 @@
-"""Detections as plain rows while a batch is evaluated, inserted in one statement.
+"""Detection rows: every statement that writes or lists them.
+
+A batch's detections are plain rows while it is evaluated and go in one statement.
 
 On PostgreSQL the rows go as one array per column into a fixed `INSERT ... SELECT FROM
 unnest(...)`: the statement text is the same for every batch size, so psycopg converts it
@@ -15,12 +17,13 @@ from datetime import datetime
 from functools import cache
 from typing import Any
 
-from sqlalchemy import JSON, insert
+from sqlalchemy import JSON, insert, select, update
 from sqlalchemy.dialects import postgresql
 from sqlalchemy.orm import Session
 
 from app.db.base import utcnow
 from app.db.detection_models import Detection
+from app.db.pagination import paginate
 
 
 @dataclass
@@ -105,3 +108,47 @@ def insert_rows(session: Session, rows: list[DetRow]) -> None:
         ids = conn.execute(stmt, values).scalars().all()
     for r, i in zip(rows, ids, strict=True):
         r.id = i
+
+
+def link_streak(
+    session: Session,
+    track_id: int,
+    alarm_id: int,
+    relation: str,
+    mine_id: int | None,
+    zone_id: int | None,
+    since: datetime,
+) -> int:
+    """Give a new alarm the stored detections of its streak; how many there were."""
+    res = session.execute(
+        update(Detection)
+        .where(
+            Detection.track_id == track_id,
+            Detection.alarm_id.is_(None),
+            Detection.relation == relation,
+            Detection.mine_id == mine_id,
+            Detection.zone_id == zone_id,
+            Detection.captured_at >= since,
+        )
+        .values(alarm_id=alarm_id)
+    )
+    return int(res.rowcount or 0)  # type: ignore[attr-defined]
+
+
+def list_detections(
+    session: Session,
+    camera_id: int | None,
+    relation: str | None,
+    since: datetime | None,
+    cursor: str | None,
+    limit: int,
+) -> tuple[list[Detection], str | None]:
+    """Stored detections, newest first, filtered."""
+    stmt = select(Detection)
+    if camera_id is not None:
+        stmt = stmt.where(Detection.camera_id == camera_id)
+    if relation is not None:
+        stmt = stmt.where(Detection.relation == relation)
+    if since is not None:
+        stmt = stmt.where(Detection.captured_at >= since)
+    return paginate(session, stmt, Detection.id, cursor, limit, descending=True)
