@@ -250,3 +250,62 @@ def test_evidence_frames_never_expire(db_url: str, tmp_path: Path) -> None:
         assert (
             client.get(f"/api/v1/alarms/{alarm_id}/evidence.jpg", headers=ADMIN).status_code == 200
         )
+
+
+def test_announcements_of_one_batch_carry_the_alarm_as_it_stood_at_each_step(
+    db_url: str, tmp_path: Path
+) -> None:
+    """A client track seen twice in one batch: raised with one detection, then updated with
+    two; raised then ended when the second is back inside (announcements are made after the
+    batch is stored, each with the alarm as it stood at its step)."""
+    settings = make_settings(db_url, tmp_path, webhook_allow_private=True)
+    with TestClient(create_app(settings)) as client:
+        _one_batch_twice(client, db_url)
+
+
+def _one_batch_twice(client: TestClient, db_url: str) -> None:
+    """The body of the test above, on an app that may enqueue to a local address."""
+    from sqlalchemy import create_engine, select
+    from sqlalchemy.orm import Session
+
+    from app.db.event_models import LiveEvent
+    from app.db.webhook_models import OutboxMessage
+
+    s = make_site(client)
+    fast_alarms(client, s.mine_id)
+    hook = client.post(
+        "/api/v1/webhooks",
+        headers=ADMIN,
+        json={"url": "http://127.0.0.1:9/hook", "event_types": ["alarm.raised", "alarm.updated"]},
+    )
+    assert hook.status_code == 201, hook.text
+    cross = {"class": "excavator", "bbox": box(s.px["cross"]), "track_id": "twice"}
+    inside = {"class": "excavator", "bbox": box(s.px["inside"]), "track_id": "back"}
+    t = t0()
+    r = client.post("/api/v1/detections", headers=ADMIN, json=batch(s, [cross, cross], t))
+    assert r.status_code == 201, r.text
+    first = r.json()["detections"]
+    assert first[0]["alarm_id"] == first[1]["alarm_id"] is not None
+    back = [{**cross, "track_id": "back"}, inside]
+    r = client.post("/api/v1/detections", headers=ADMIN, json=batch(s, back, t))
+    assert r.status_code == 201, r.text
+    eng = create_engine(db_url)
+    with Session(eng) as db:
+        live = [
+            e for row in db.scalars(select(LiveEvent).order_by(LiveEvent.id)) for e in row.events
+        ]
+        hooks = list(db.scalars(select(OutboxMessage).order_by(OutboxMessage.id)))
+    eng.dispose()
+    steps = [
+        (e["type"], e["data"]["detection_count"], e["data"]["ended_at"] is None)
+        for e in live
+        if e["type"].startswith("alarm.")
+    ]
+    assert steps == [
+        ("alarm.raised", 1, True),
+        ("alarm.updated", 2, True),
+        ("alarm.raised", 1, True),
+        ("alarm.updated", 1, False),  # the end
+    ], steps
+    raised = [m.payload["data"]["alarm"] for m in hooks if m.event_type == "alarm.raised"]
+    assert [(a["detection_count"], a["ended_at"]) for a in raised] == [(1, None), (1, None)]

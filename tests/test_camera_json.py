@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from typing import Annotated, Any, get_args, get_type_hints
 
 import annotated_types as at
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from pydantic import ValidationError
@@ -17,7 +18,7 @@ from sqlalchemy.orm import Session
 from app.db.models import CameraCalibration
 from app.errors import ConflictError, InvalidError
 from app.geo.calibration import Calibration, FovEntry, FovTable, Position
-from app.geo.camera import LinearZoom, Mount, ZoomStop, ZoomTable
+from app.geo.camera import LinearZoom, Mount, ZoomStop, ZoomTable, rotation
 from app.geo.local import REFRACTION_K
 from app.services import camera_json
 from tests.conftest import ADMIN, upload_dem
@@ -219,9 +220,9 @@ PTZ = {"pan": 270.0, "tilt": -8.0, "zoom": 1.0}
 
 
 def test_a_stored_version_that_no_longer_parses_is_a_409(client: TestClient, db_url: str) -> None:
-    """A row broken behind the API's back: listing, reading, comparing, activating and locating
-    answer 409 naming the camera, the version and the field; detections are stored unlocated;
-    a new version mends the camera."""
+    """A row broken behind the API's back: reading, comparing, activating and locating answer
+    409 naming the camera, the version and the field, the list names it under `unreadable`;
+    detections are stored unlocated; a new version mends the camera."""
     dem = upload_dem(client, "aletsch_aster_25m_epsg21781.tif", nodata=0)
     r = client.post(
         "/api/v1/cameras",
@@ -250,8 +251,13 @@ def test_a_stored_version_that_no_longer_parses_is_a_409(client: TestClient, db_
         s.commit()
     eng.dispose()
     want = f"camera {cid}: calibration version 2 cannot be read (mount.azimuth_offset: "
+    listed = client.get(f"{base}/calibrations", headers=ADMIN)
+    assert listed.status_code == 200, listed.text  # the good versions stay listed
+    assert [c["version"] for c in listed.json()["items"]] == [1]
+    bad = listed.json()["unreadable"]
+    assert [b["version"] for b in bad] == [2] and bad[0]["is_active"] is True
+    assert bad[0]["detail"].startswith(f"camera {cid}: calibration version 2 cannot be read")
     calls = [
-        client.get(f"{base}/calibrations", headers=ADMIN),
         client.get(f"{base}/calibrations/2", headers=ADMIN),
         client.get(f"{base}/calibrations/compare?a=1&b=2", headers=ADMIN),
         client.post(f"{base}/locate", headers=ADMIN, json={"ptz": PTZ, "points": [[960, 700]]}),
@@ -280,3 +286,40 @@ def test_a_stored_version_that_no_longer_parses_is_a_409(client: TestClient, db_
     assert client.post(f"{base}/calibrations", headers=ADMIN, json=CAL).status_code == 201
     ok = client.post(f"{base}/locate", headers=ADMIN, json={"ptz": PTZ, "points": [[960, 700]]})
     assert ok.status_code == 200 and ok.json()["results"][0]["status"] == "located"
+
+
+def test_fits_stored_by_earlier_versions_still_read_as_the_same_rotation() -> None:
+    """Earlier versions stored reference fits unwrapped and Zhang fits unchecked: a tilt
+    offset near -360 (a camera reporting tilt 0..360), roll past ±180, a negative lean, k3
+    beyond ±1000. They read, and give the rotation the unwrapped values give (computed by
+    the rotation of the dataclass built directly, which checks no bounds)."""
+    raw = {
+        "azimuth_offset_deg": 12.0,
+        "pan_sign": 1.0,
+        "tilt_offset_deg": -360.2,
+        "tilt_sign": 1,
+        "roll_deg": 180.3,
+        "mount_tilt_deg": -2.0,
+        "mount_tilt_azimuth_deg": 30.0,
+    }
+    intr = {
+        "model": "zoom_table",
+        "stops": [
+            {
+                "zoom": 1,
+                "fx": 9000,
+                "fy": 9000,
+                "cx": 960,
+                "cy": 540,
+                "dist": [-0.3, 4.1, 0, 0, -1250.0],
+            },
+        ],
+    }
+    got = camera_json.load(_Row(mount=raw, intrinsics=intr))
+    direct = Mount(**{**raw, "pan_sign": 1})
+    for pan, tilt in ((0.0, 350.0), (123.0, 359.0), (300.0, 340.5)):
+        np.testing.assert_allclose(
+            rotation(got.mount, pan, tilt), rotation(direct, pan, tilt), atol=1e-12
+        )
+    assert got.mount.tilt_offset_deg == -360.2  # never wrapped: the elevation stays in ±90
+    assert got.mount.mount_tilt_deg == 2.0 and got.intrinsics.stops[0].dist[4] == -1250.0

@@ -53,3 +53,36 @@ def test_two_keys_with_one_name_do_not_share_idempotency(client: TestClient) -> 
     rc_b = client.post("/api/v1/detections", headers={**b, "Idempotency-Key": "c"}, json=body_c)
     assert rc_a.json()["detections"][0]["id"] != rc_b.json()["detections"][0]["id"]
     assert len(_stored(client, s.camera_id)) == len(ids_a + ids_b) + 2
+
+
+def test_an_answer_stored_before_the_rename_replays_with_todays_names(
+    client: TestClient, db_url: str
+) -> None:
+    """A first answer kept by the previous release (only `distance_to_boundary_m`) comes
+    back from a retry with `boundary_distance_m` too (DESIGN.md §9)."""
+    from sqlalchemy import create_engine, update
+    from sqlalchemy.orm import Session
+
+    from app.db.detection_models import IdempotencyRecord
+
+    s = make_site(client)
+    body = batch(s, [{"class": "excavator", "bbox": box(s.px["cross"])}], t0())
+    key = {**ADMIN, "Idempotency-Key": "old-release-1"}
+    first = client.post("/api/v1/detections", headers=key, json=body)
+    assert first.status_code == 201, first.text
+    old = first.json()
+    for d in old["detections"]:
+        d.pop("boundary_distance_m")
+    eng = create_engine(db_url)
+    with Session(eng) as db:
+        db.execute(
+            update(IdempotencyRecord)
+            .where(IdempotencyRecord.key == "old-release-1")
+            .values(response=old)
+        )
+        db.commit()
+    eng.dispose()
+    again = client.post("/api/v1/detections", headers=key, json=body).json()["detections"][0]
+    want = first.json()["detections"][0]["boundary_distance_m"]
+    assert want is not None and want > 0
+    assert again["boundary_distance_m"] == again["distance_to_boundary_m"] == want

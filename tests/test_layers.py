@@ -9,8 +9,10 @@ The test reads every module under app/ as an AST (imports inside functions and
 - `app.db` imports only `app.db`, `app.errors`, `app.config` and the vocabulary
   `app.rules.kinds`;
 - `app.errors` and `app.config` are leaves;
-- an `app.api` router (a module that defines `router = APIRouter(...)`) imports no other
-  router; shared request and answer types live in the api's shared modules;
+- no `app.api` module imports a router (a module that defines `router = APIRouter(...)`)
+  but itself; shared request and answer types live in the api's shared modules;
+- `app.api` reaches the database through services: of `app.db` only `app.db.ready`
+  (outage errors and the readiness probe);
 - `app.api` runs no queries: nothing of SQLAlchemy but `sqlalchemy.orm` (the Session type;
   no statements, no `sqlalchemy.exc`: database errors are retried in services), and no
   `.execute` / `.scalars` / `.get` / ... on a session;
@@ -29,7 +31,21 @@ PROGRAMS = ("app", "app.main", "app.cli", "app.demo", "app.detect")
 PURE_BANNED = ("fastapi", "starlette", "sqlalchemy", "alembic")
 WEB = ("fastapi", "starlette")
 QUERY_METHODS = frozenset(
-    {"execute", "scalars", "scalar", "query", "get", "add", "add_all", "delete", "merge", "flush"}
+    {
+        "execute",
+        "scalars",
+        "scalar",
+        "query",
+        "get",
+        "add",
+        "add_all",
+        "delete",
+        "merge",
+        "flush",
+        "refresh",
+        "connection",
+        "exec_driver_sql",
+    }
 )
 SESSION_TYPES = frozenset({"DB", "Session"})
 SESSION_NAMES = frozenset({"db", "session"})
@@ -142,6 +158,11 @@ def _rule(layer: str, target: str) -> str | None:
         return "app.errors and app.config import nothing of the app"
     if layer == "api" and _under(target, *PROGRAMS[1:]):
         return "app/api imports no program"
+    if layer == "api" and _under(target, "app.db") and not _under(target, "app.db.ready"):
+        return (
+            "app/api reaches the database through services (of app.db only app.db.ready: "
+            "outage errors and the readiness probe)"
+        )
     if layer == "api" and _under(target, "sqlalchemy.exc"):
         return "app/api handles no database errors: retrying them is a service's work"
     if layer == "api" and _under(target, "sqlalchemy") and not _under(target, "sqlalchemy.orm"):
@@ -160,8 +181,11 @@ def check(
     found = []
     for line, target in imports(tree, module, is_package, modules):
         why = _rule(layer, target)
-        if why is None and layer == "api" and module in routers and target in routers - {module}:
-            why = "no router imports another router (shared types: app/api/params.py, schemas.py)"
+        if why is None and layer == "api" and target in routers - {module}:
+            why = (
+                "no router imports another router, nor does a shared api module "
+                "(shared types: app/api/params.py, schemas.py)"
+            )
         if why:
             found.append(f"{module}:{line}: import {target}: {why}")
     if layer == "api":
@@ -227,6 +251,10 @@ BREAKS = [
     ("app.api.x", "from sqlalchemy.sql import text", "runs no queries"),
     ("app.api.x", "from sqlalchemy.exc import IntegrityError", "handles no database errors"),
     ("app.api.x", "def f(db):\n    return db.execute(1)\n", "db.execute"),
+    ("app.api.x", "def f(db):\n    db.connection().exec_driver_sql('x')\n", "db.connection"),
+    ("app.api.x", "from app.db.lookup import get_or_404", "through services"),
+    ("app.api.x", "from app.db import models", "through services"),
+    ("app.api.x", "from app.api.mines import Geometry", "nor does a shared api module"),
     ("app.api.x", "def f(s: DB):\n    return s.scalars(1)\n", "s.scalars"),
     ("app.api.x", "def f(s: Session):\n    return s.get(Mine, 1)\n", "s.get"),
     ("app.api.x", "async def f(session):\n    session.query(Mine)\n", "session.query"),
@@ -237,7 +265,7 @@ FINE = [
     ("app.services.x", "from sqlalchemy import select\nfrom app.db.models import Mine"),
     ("app.db.x", "from app.errors import InvalidError\nfrom app.rules.kinds import AlarmStatus"),
     ("app.api.zones", "from app.api.params import Paging\nfrom sqlalchemy.orm import Session"),
-    ("app.api.x", "from app.api.mines import Geometry"),  # not a router itself
+    ("app.api.health", "from app.db.ready import DatabaseProbe"),
     ("app.api.x", "def f(db):\n    db.commit()\n    data = {}\n    data.get(1)\n"),
     ("app.cli", "from app.api.mines import router\nfrom sqlalchemy import select"),
     ("app.demo.run", "from app.api import mines\nimport fastapi"),

@@ -34,8 +34,10 @@ def add_calibration(camera_id: Id, body: CalibrationIn, db: DB, who: Admin) -> A
 
 @router.get("", response_model=CalibrationList)
 def list_calibrations(camera_id: Id, db: DB, _: Reader) -> dict[str, Any]:
-    """All versions of this camera's calibration (409 when a stored one no longer parses)."""
-    return {"items": cal_service.list_calibrations(db, camera_id)}
+    """All versions of this camera's calibration; those that no longer parse are listed
+    under `unreadable` with why."""
+    items, unreadable = cal_service.list_calibrations(db, camera_id)
+    return {"items": items, "unreadable": unreadable}
 
 
 @router.get("/compare", response_model=CompareOut)
@@ -59,7 +61,7 @@ def compare(
 @router.get("/{version}", response_model=CalibrationOut)
 def get_version(camera_id: Id, version: Version, db: DB, _: Reader) -> Any:
     """One version with its provenance."""
-    return cal_service.get_version(db, camera_id, version)
+    return cal_service.answer(cal_service.get_version(db, camera_id, version))
 
 
 @router.get("/{version}/report.png", response_class=Response)
@@ -76,4 +78,4 @@ def activate(camera_id: Id, version: Version, db: DB, who: Admin) -> Any:
     """Make this version the active one again (409 when it no longer parses)."""
     cal = cal_service.activate(db, camera_id, version, who.actor)
     db.commit()
-    return cal
+    return cal_service.answer(cal)

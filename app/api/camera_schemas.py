@@ -8,7 +8,7 @@ from datetime import datetime
 from typing import Annotated, Any
 
 from fastapi import Path, Query
-from pydantic import create_model
+from pydantic import Field, create_model
 
 from app.api.schemas import In, Out
 from app.geo.calibration import Calibration, FovTable, Position
@@ -53,10 +53,19 @@ CalibrationOut = create_model(  # type: ignore[call-overload]
 )
 
 
+class UnreadableVersion(Out):
+    """A stored version that no longer parses (activate or add another)."""
+
+    version: int
+    is_active: bool
+    detail: str
+
+
 class CalibrationList(Out):
     """All versions, newest first."""
 
     items: list[CalibrationOut]  # type: ignore[valid-type]
+    unreadable: list[UnreadableVersion] = Field(default_factory=list)
 
 
 class PtzOut(Out):

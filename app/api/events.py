@@ -23,21 +23,13 @@ from starlette.concurrency import run_in_threadpool
 
 from app.api.deps import get_settings, principal_now
 from app.errors import AuthError, ForbiddenError, InvalidError
-from app.rules.kinds import EventType
+from app.rules.kinds import LIVE_EVENTS
 from app.services import events
 from app.services.events import Event, StreamLimitError, broker
 
 router = APIRouter(tags=["events"])
 # the live events a stream carries (the others go to webhooks only)
-TYPES: tuple[str, ...] = tuple(
-    e.value
-    for e in (
-        EventType.ALARM_RAISED,
-        EventType.ALARM_UPDATED,
-        EventType.DETECTION_LOCATED,
-        EventType.CAMERA_FRAME,
-    )
-)
+TYPES: tuple[str, ...] = LIVE_EVENTS
 KEEPALIVE_S = 15.0
 RETRY_AFTER_S = 30
 COALESCE_S = 0.5  # a busy stream writes at most twice a second

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
@@ -12,6 +11,7 @@ from pydantic import AfterValidator, AwareDatetime, Field
 from app.api.deps import get_settings
 from app.api.schemas import In, Out
 from app.errors import InvalidError
+from app.services.camera_json import normal_float
 
 INSTANT_MIN = datetime(1970, 1, 1, tzinfo=UTC)
 INSTANT_MAX = datetime(2200, 1, 1, tzinfo=UTC)
@@ -43,19 +43,12 @@ def _sane_bound(value: datetime) -> datetime:
     return _within(value, BOUND_MIN, BOUND_MAX)
 
 
-def _normal_float(value: float) -> float:
-    """Refuse a subnormal float (0 < |x| < 2.2e-308): no measurement is that small."""
-    if value != 0 and abs(value) < sys.float_info.min:
-        raise ValueError(f"{value!r} is subnormal (nonzero but under 2.2e-308 in magnitude)")
-    return value
-
-
 # an instant with a time zone, within 1970..2200 UTC: every time a client sends
 Instant = Annotated[AwareDatetime, AfterValidator(_sane_instant)]
 # a time bound of a list filter (`since`, `until`), within 1900..9000 UTC
 Bound = Annotated[AwareDatetime, AfterValidator(_sane_bound)]
 # a finite float that is not subnormal (bounds per field with Field(ge=..., le=...))
-Real = Annotated[float, Field(allow_inf_nan=False), AfterValidator(_normal_float)]
+Real = Annotated[float, Field(allow_inf_nan=False), AfterValidator(normal_float)]
 
 
 class DatumFields(In):

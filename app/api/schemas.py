@@ -3,16 +3,16 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any, Generic, Literal, TypeVar
+from typing import Any, Generic, TypeVar
 
 from pydantic import AliasChoices, BaseModel, ConfigDict, Field
 
-from app.rules.kinds import RelationName
+from app.rules.kinds import DetectionStatusName, RelationName
 
 T = TypeVar("T")
 
 # what a detection's `status` can be: its ground point was found, or not (see `reason`)
-DetectionStatus = Literal["located", "unlocated"]
+DetectionStatus = DetectionStatusName
 
 
 class In(BaseModel):

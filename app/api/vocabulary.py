@@ -33,6 +33,7 @@ class Vocabulary(Out):
     )
     event_types: list[str] = Field(description="live events (GET /events) and webhook events")
     webhook_events: list[str] = Field(description="what a webhook endpoint may subscribe to")
+    live_events: list[str] = Field(description="what a live stream (GET /events) carries")
 
 
 @router.get("/vocabulary", response_model=Vocabulary)

@@ -42,7 +42,7 @@ _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-
 Zoom = Annotated[float, Gt(0), Le(1e4), doc("zoom reading")]
 Focal = Annotated[float, Gt(1.0), Le(1e7), doc("focal length, pixels")]
 Centre = Annotated[float, Ge(-1e5), Le(1e5), doc("principal point, pixels")]
-Coeff = Annotated[float, Ge(-1e3), Le(1e3)]
+Coeff = Annotated[float, Ge(-1e6), Le(1e6)]  # a telephoto Zhang fit gives |k3| > 1000
 Dist = Annotated[
     tuple[Coeff, ...], MaxLen(5), doc("OpenCV distortion k1, k2, p1, p2, k3 (missing: 0)")
 ]
@@ -188,7 +188,7 @@ class Mount:
 
     azimuth_offset_deg: Annotated[Deg, Ge(-720), Le(720), doc("θ = offset + pan_sign·pan")] = 0.0
     pan_sign: Sign = 1
-    tilt_offset_deg: Annotated[Deg, Ge(-180), Le(180), doc("φ = offset + tilt_sign·tilt")] = 0.0
+    tilt_offset_deg: Annotated[Deg, Ge(-720), Le(720), doc("φ = offset + tilt_sign·tilt")] = 0.0
     tilt_sign: Sign = 1
     roll_deg: Annotated[Deg, Ge(-180), Le(180), doc("image rotation about the axis")] = 0.0
     mount_tilt_deg: Annotated[Deg, Ge(0), Le(45), doc("lean of the pan axis")] = 0.0

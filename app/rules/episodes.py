@@ -25,7 +25,7 @@ from dataclasses import dataclass, replace
 from datetime import datetime, timedelta
 from typing import Any, Protocol
 
-from app.rules.kinds import ALARMING, EndReason, Relation
+from app.rules.kinds import ALARMING, DetectionStatus, EndReason, Relation
 
 
 @dataclass(frozen=True)
@@ -160,7 +160,7 @@ def decide(
     rel = det.relation
     if rel not in ALARMING:
         state = replace(state, streak_key=None, streak_count=0, streak_started_at=None)
-        if det.status == "located" and rel != Relation.UNCERTAIN:
+        if det.status == DetectionStatus.LOCATED and rel != Relation.UNCERTAIN:
             inside = rel in (Relation.INSIDE, Relation.IGNORED)
             reason = EndReason.BACK_INSIDE.value if inside else rel
             ends.extend(End(ep.id, t, reason) for ep in live)

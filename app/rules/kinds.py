@@ -25,6 +25,13 @@ class Relation(StrEnum):
     UNLOCATED = "unlocated"
 
 
+class DetectionStatus(StrEnum):
+    """Whether a detection's ground point was found (see its `reason` when not)."""
+
+    LOCATED = "located"
+    UNLOCATED = "unlocated"
+
+
 class AlarmKind(StrEnum):
     """The relations that raise an alarm (a subset of Relation, same spelling)."""
 
@@ -70,19 +77,25 @@ class EventType(StrEnum):
 
 
 ALARMING: frozenset[str] = frozenset(m.value for m in AlarmKind)
+_E = EventType
 # what a webhook endpoint may subscribe to (live-only events are not delivered)
 WEBHOOK_EVENTS: tuple[str, ...] = tuple(
     e.value
     for e in (
-        EventType.ALARM_RAISED,
-        EventType.ALARM_UPDATED,
-        EventType.ALARM_ACKNOWLEDGED,
-        EventType.ALARM_RESOLVED,
-        EventType.CAMERA_OFFLINE,
+        _E.ALARM_RAISED,
+        _E.ALARM_UPDATED,
+        _E.ALARM_ACKNOWLEDGED,
+        _E.ALARM_RESOLVED,
+        _E.CAMERA_OFFLINE,
     )
 )
+# what a live stream (GET /events) carries (the workflow steps go as alarm.updated)
+LIVE_EVENTS: tuple[str, ...] = tuple(
+    e.value for e in (_E.ALARM_RAISED, _E.ALARM_UPDATED, _E.DETECTION_LOCATED, _E.CAMERA_FRAME)
+)
 
-# Literal types for the API's schemas (pydantic needs literal values, checked equal below)
+# Literal types for the API's schemas (spelled out for type checkers; tests/rules/test_kinds.py
+# checks each equals its enum)
 RelationName = Literal[
     "inside",
     "near_boundary",
@@ -94,6 +107,7 @@ RelationName = Literal[
     "ignored",
     "unlocated",
 ]
+DetectionStatusName = Literal["located", "unlocated"]
 AlarmKindName = Literal[
     "cross_border", "illegal_mining", "expired_licence", "restricted_zone", "near_boundary"
 ]
@@ -137,4 +151,5 @@ def vocabulary() -> dict[str, Any]:
         "end_reasons": terms(EndReason),
         "event_types": [m.value for m in EventType],
         "webhook_events": list(WEBHOOK_EVENTS),
+        "live_events": list(LIVE_EVENTS),
     }

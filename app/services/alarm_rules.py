@@ -23,7 +23,7 @@ from app.db.frame_models import Frame
 from app.db.models import Mine
 from app.rules.episodes import Decision, Episode, Settings, TrackState, decide, fold, timed_out
 from app.rules.kinds import AlarmStatus
-from app.services.announce import Change, alarm_changed
+from app.services.announce import Change, Snapshot, alarm_changed, snapshot
 from app.services.detections import DetRow, link_streak
 from app.services.frames import nearest_frame
 
@@ -42,6 +42,7 @@ class _Pending:
 
     alarm: Alarm
     change: Change
+    taken: Snapshot
     details: dict[str, Any] = field(default_factory=dict)
     opening: DetRow | None = None
 
@@ -87,13 +88,24 @@ class RuleState:
             self._mines[mine_id] = base.for_mine(*own)
         return self._mines[mine_id]
 
+    def keep(
+        self,
+        alarm: Alarm,
+        change: Change,
+        details: dict[str, Any] | None = None,
+        opening: DetRow | None = None,
+    ) -> None:
+        """Keep an announcement of the alarm as it stands now, to make after the batch."""
+        taken = snapshot(self.session, alarm)
+        self.pending.append(_Pending(alarm, change, taken, details or {}, opening))
+
     def announce(self) -> None:
         """Make the kept announcements (after the batch's detection rows are stored)."""
         for p in self.pending:
             if p.opening is not None:
                 p.alarm.opening_detection_id = p.opening.id
                 p.details["detection_id"] = p.opening.id
-            alarm_changed(self.session, p.alarm, p.change, details=p.details)
+            alarm_changed(self.session, p.alarm, p.change, details=p.details, taken=p.taken)
         self.pending.clear()
 
 
@@ -158,12 +170,12 @@ def apply(st: RuleState, track: Track, det: DetRow) -> Alarm | None:
     for e in d.ends:
         a = by_id[e.episode_id]
         a.ended_at, a.end_reason = e.at, e.reason
-        st.pending.append(_Pending(a, Change.ENDED, {"reason": e.reason}))
+        st.keep(a, Change.ENDED, {"reason": e.reason})
     episodes[:] = [a for a in episodes if a.ended_at is None]
     if d.update is not None:
         a = by_id[d.update]
         _store(a, fold(_episode(a), det), EPISODE_FIELDS)
-        st.pending.append(_Pending(a, Change.UPDATED))
+        st.keep(a, Change.UPDATED)
         return a
     if d.open is None:
         return None
@@ -202,5 +214,5 @@ def _open(st: RuleState, track: Track, det: DetRow, since: datetime) -> Alarm:
     a.detection_count = linked
     _store(a, fold(_episode(a), det), EPISODE_FIELDS)
     details = {"kind": a.kind, "mine_id": a.mine_id, "zone_id": a.zone_id}
-    st.pending.append(_Pending(a, Change.RAISED, details, opening=det))
+    st.keep(a, Change.RAISED, details, opening=det)
     return a

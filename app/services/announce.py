@@ -48,19 +48,35 @@ class Change(Enum):
     RESOLVED = _Effects("alarm.resolve", EventType.ALARM_UPDATED, EventType.ALARM_RESOLVED)
 
 
+@dataclass(frozen=True)
+class Snapshot:
+    """An alarm as it stood when it changed: its live event and its webhook body."""
+
+    event: dict[str, Any]
+    payload: dict[str, Any]
+
+
+def snapshot(session: Session, alarm: Alarm) -> Snapshot:
+    """Take the alarm's announced forms now (for an announcement made later)."""
+    return Snapshot(alarm_event(alarm), outbox.payload_now(session, alarm))
+
+
 def alarm_changed(
     session: Session,
     alarm: Alarm,
     change: Change,
     actor: str = SYSTEM,
     details: dict[str, Any] | None = None,
+    taken: Snapshot | None = None,
 ) -> None:
-    """Record, publish and enqueue one change of an alarm (the caller commits)."""
+    """Record, publish and enqueue one change of an alarm (the caller commits); `taken`:
+    the alarm as it stood at the change, when it is announced later."""
     fx: _Effects = change.value
     if fx.action is not None:
         audit.record(session, actor, fx.action, "alarm", alarm.id, details or {})
-    events.publish(session, fx.live.value, alarm_event(alarm))
-    outbox.alarm_event(session, fx.webhook.value, alarm, force=not fx.throttled)
+    events.publish(session, fx.live.value, taken.event if taken else alarm_event(alarm))
+    payload = taken.payload if taken else None
+    outbox.alarm_event(session, fx.webhook.value, alarm, not fx.throttled, payload)
 
 
 def alarm_event(a: Alarm) -> dict[str, Any]:

@@ -14,7 +14,7 @@ from sqlalchemy.orm import Session
 
 from app.db import audit
 from app.db.models import CameraCalibration
-from app.errors import NotFoundError
+from app.errors import ConflictError, NotFoundError
 from app.geo.calibration import Calibration
 from app.geo.camera import Intrinsics, Mount
 from app.services import camera_json
@@ -70,19 +70,43 @@ def add_calibration(
     return cal
 
 
-def list_calibrations(session: Session, camera_id: int) -> list[CameraCalibration]:
-    """All versions of a camera, newest first (409 when one no longer parses)."""
+def answer(row: CameraCalibration) -> dict[str, Any]:
+    """A stored version as answered: its own fields and its Calibration in the model's
+    canonical JSON (409 when it no longer parses)."""
+    cal = camera_json.load(row)
+    return {
+        "id": row.id,
+        "camera_id": row.camera_id,
+        "version": row.version,
+        "is_active": row.is_active,
+        **camera_json.columns(cal),
+        "method": row.method,
+        "provenance": row.provenance,
+        "created_by": row.created_by,
+        "created_at": row.created_at,
+    }
+
+
+def list_calibrations(
+    session: Session, camera_id: int
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """All versions of a camera, newest first: (the readable ones as answered, the ones that
+    no longer parse with why), so an operator can still see and activate a good one."""
     get_camera(session, camera_id)
-    cals = list(
-        session.scalars(
-            select(CameraCalibration)
-            .where(CameraCalibration.camera_id == camera_id)
-            .order_by(CameraCalibration.version.desc())
-        )
+    rows = session.scalars(
+        select(CameraCalibration)
+        .where(CameraCalibration.camera_id == camera_id)
+        .order_by(CameraCalibration.version.desc())
     )
-    for cal in cals:
-        camera_json.load(cal)
-    return cals
+    readable: list[dict[str, Any]] = []
+    unreadable: list[dict[str, Any]] = []
+    for row in rows:
+        try:
+            readable.append(answer(row))
+        except ConflictError as exc:
+            bad = {"version": row.version, "is_active": row.is_active, "detail": exc.message}
+            unreadable.append(bad)
+    return readable, unreadable
 
 
 def get_version(

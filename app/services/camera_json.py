@@ -73,7 +73,7 @@ def _to_geo(v: Any) -> Any:
     return v
 
 
-def _normal(value: float) -> float:
+def normal_float(value: float) -> float:
     """Refuse a subnormal float (0 < |x| < 2.2e-308): no measurement is that small."""
     if value != 0 and abs(value) < sys.float_info.min:
         raise ValueError(f"{value!r} is subnormal (nonzero but under 2.2e-308 in magnitude)")
@@ -102,7 +102,7 @@ def _wire_type(tp: Any) -> Any:
     meta = [m for m in meta if not isinstance(m, DocInfo)]
     origin = get_origin(inner)
     if inner is float:  # bounds first, so that the JSON schema states them
-        return Annotated[float, *meta, AfterValidator(_normal)]
+        return Annotated[float, *meta, AfterValidator(normal_float)]
     if dataclasses.is_dataclass(inner):
         out: Any = model_of(inner)  # type: ignore[arg-type]
     elif origin is tuple:
@@ -222,6 +222,33 @@ _loaded: weakref.WeakKeyDictionary[Any, tuple[dict[str, Any], Calibration]] = (
 _lock = threading.Lock()
 
 
+def _wrap(deg: Any, half: float) -> Any:
+    """An angle outside ±half brought into [-180, 180) (the same direction); others as is."""
+    if isinstance(deg, int | float) and not isinstance(deg, bool) and not -half <= deg <= half:
+        return (float(deg) + 180.0) % 360.0 - 180.0
+    return deg
+
+
+def canonical_mount(mount: Any) -> Any:
+    """A stored or fitted mount with its angles in the model's ranges, the same rotation:
+    roll wrapped into ±180, a negative lean turned into a positive one towards the opposite
+    azimuth, azimuths wrapped (earlier versions stored fits unwrapped). The tilt offset is
+    never wrapped: the elevation it gives must stay within ±90°."""
+    if not isinstance(mount, dict):
+        return mount
+    m = dict(mount)
+    if "roll_deg" in m:
+        m["roll_deg"] = _wrap(m["roll_deg"], 180.0)
+    lean = m.get("mount_tilt_deg")
+    if isinstance(lean, int | float) and not isinstance(lean, bool) and lean < 0:
+        m["mount_tilt_deg"] = -lean
+        m["mount_tilt_azimuth_deg"] = _wrap(float(m.get("mount_tilt_azimuth_deg", 0.0)) + 180, 0)
+    for k, half in (("azimuth_offset_deg", 720.0), ("mount_tilt_azimuth_deg", 360.0)):
+        if k in m:
+            m[k] = _wrap(m[k], half)
+    return m
+
+
 def load(row: Any) -> Calibration:
     """The camera model of a stored version (a row with a column per Calibration field);
     409 naming the camera, the version and the field when it no longer parses. Remembered
@@ -232,7 +259,8 @@ def load(row: Any) -> Calibration:
     if hit is not None and hit[0] == data:
         return hit[1]
     try:
-        cal: Calibration = model_of(Calibration).model_validate(data).geo
+        stored = {**data, "mount": canonical_mount(data["mount"])}
+        cal: Calibration = model_of(Calibration).model_validate(stored).geo
     except ValidationError as exc:
         loc, msg = _where(exc)
         raise ConflictError(

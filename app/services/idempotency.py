@@ -39,7 +39,16 @@ def replay(session: Session, actor: str, key: str, sha: str) -> dict[str, Any] |
         return None
     if rec.body_sha256 != sha:
         raise ConflictError("this Idempotency-Key was used with a different request body")
-    return rec.response
+    return _current(rec.response)
+
+
+def _current(response: dict[str, Any]) -> dict[str, Any]:
+    """A stored answer in today's names (answers stored before `boundary_distance_m` carry
+    only `distance_to_boundary_m`)."""
+    for d in response.get("detections", []):
+        if isinstance(d, dict) and "boundary_distance_m" not in d:
+            d["boundary_distance_m"] = d.get("distance_to_boundary_m")
+    return response
 
 
 def remember(

@@ -18,7 +18,7 @@ from app.db.frame_models import Frame
 from app.errors import ConflictError, InvalidError
 from app.geo.georef import Located, locate
 from app.rules.episodes import Settings as EpisodeSettings
-from app.rules.kinds import EventType
+from app.rules.kinds import DetectionStatus, EventType, Relation
 from app.rules.relations import Verdict, classify
 from app.services import events, idempotency
 from app.services.alarm_rules import TRACK_FIELDS, Rules, RuleState, apply, end_stale
@@ -128,14 +128,14 @@ def _detection(
         pan=ptz["pan"],
         tilt=ptz["tilt"],
         zoom=ptz["zoom"],
-        status="located" if located else "unlocated",
+        status=DetectionStatus.LOCATED.value if located else DetectionStatus.UNLOCATED.value,
         reason=reason,
         latitude=val(loc.lat) if loc else None,
         longitude=val(loc.lon) if loc else None,
         height_m=val(loc.height) if loc else None,
         range_m=val(loc.range_m) if loc else None,
         uncertainty=unc,
-        relation=vd.relation if vd else "unlocated",
+        relation=vd.relation if vd else Relation.UNLOCATED.value,
         mine_id=vd.mine_id if vd else None,
         zone_id=vd.zone_id if vd else None,
         distance_m=vd.distance_m if vd else None,
@@ -274,7 +274,7 @@ def ingest(
     state.announce()
     out = [_item(i, d) for i, d in enumerate(dets)]
     for item in out:
-        if item["status"] == "located":
+        if item["status"] == DetectionStatus.LOCATED:
             events.publish(
                 session, EventType.DETECTION_LOCATED.value, {"camera_id": cam.id, **item}
             )

@@ -72,6 +72,11 @@ def enqueue(
     return out
 
 
+def payload_now(session: Session, a: Alarm) -> dict[str, Any]:
+    """The webhook body of an alarm as it stands now."""
+    return alarm_payload(session, a, PUBLIC["url"])
+
+
 def alarm_payload(session: Session, a: Alarm, public_url: str) -> dict[str, Any]:
     """What a receiver needs to act on an alarm."""
     mine = session.get(Mine, a.mine_id) if a.mine_id else None
@@ -104,14 +109,22 @@ def alarm_payload(session: Session, a: Alarm, public_url: str) -> dict[str, Any]
     }
 
 
-def alarm_event(session: Session, event_type: str, a: Alarm, force: bool = True) -> None:
-    """Enqueue an alarm message; alarm.updated at most once a minute per alarm unless forced."""
+def alarm_event(
+    session: Session,
+    event_type: str,
+    a: Alarm,
+    force: bool = True,
+    payload: dict[str, Any] | None = None,
+) -> None:
+    """Enqueue an alarm message (`payload`: as taken when the change happened, else now);
+    alarm.updated at most once a minute per alarm unless forced."""
     now = datetime.now(UTC)
     recent = a.last_webhook_at and now - a.last_webhook_at < timedelta(seconds=UPDATE_THROTTLE_S)
     if event_type == EventType.ALARM_UPDATED and not force and recent:
         return
     a.last_webhook_at = now
-    enqueue(session, event_type, alarm_payload(session, a, PUBLIC["url"]), a.mine_id)
+    body = payload if payload is not None else alarm_payload(session, a, PUBLIC["url"])
+    enqueue(session, event_type, body, a.mine_id)
 
 
 def camera_offline(session: Session, now: datetime, offline_s: float) -> int:

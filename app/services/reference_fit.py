@@ -139,7 +139,7 @@ def fit_and_store(
     data = {
         **base,
         "intrinsics": intrinsics,
-        "mount": camera_json.dump(res.mount),
+        "mount": camera_json.canonical_mount(camera_json.dump(res.mount)),
         "position": res.position or base.get("position"),
         "calibration_sigma_deg": min(max(angular, 0.005), 10.0),
     }
