@@ -309,3 +309,28 @@ def _one_batch_twice(client: TestClient, db_url: str) -> None:
     ], steps
     raised = [m.payload["data"]["alarm"] for m in hooks if m.event_type == "alarm.raised"]
     assert [(a["detection_count"], a["ended_at"]) for a in raised] == [(1, None), (1, None)]
+
+
+def test_evidence_label_of_a_box_at_the_right_edge_stays_in_the_picture(
+    client: TestClient,
+) -> None:
+    """The box's label (class, relation, distance on black) is moved left to fit, rather
+    than running off the frame."""
+    s = make_site(client)
+    fast_alarms(client, s.mine_id)
+    t = t0()
+    post_frame(client, s, t)
+    u, v = s.px["cross"]
+    edge_box = [1880.0, v - 18, 1915.0, v]
+    obj = {"class": "excavator", "bbox": edge_box, "ground_point": [u, v], "track_id": "edge"}
+    r = client.post("/api/v1/detections", headers=ADMIN, json=batch(s, [obj], t))
+    assert r.status_code == 201, r.text
+    alarm_id = r.json()["detections"][0]["alarm_id"]
+    assert alarm_id is not None
+    ev = client.get(f"/api/v1/alarms/{alarm_id}/evidence.jpg", headers=ADMIN)
+    assert ev.status_code == 200
+    img = cv2.imdecode(np.frombuffer(ev.content, np.uint8), cv2.IMREAD_COLOR).astype(int)
+    y1 = int(round(edge_box[1]))
+    # left of the box, on the label's row: the label's black ground (the frame is 60..120)
+    strip = img[y1 - 14 : y1 - 9, 1820:1870]
+    assert (strip.max(axis=2) < 40).mean() > 0.5, strip.mean()

@@ -193,3 +193,11 @@ def test_frames_are_stored_checked_and_expired(db_url: str, tmp_path) -> None:  
         later = post_frame(client, s, t + timedelta(seconds=120))
         assert client.get(f"/api/v1/frames/{first}.jpg", headers=ADMIN).status_code == 404
         assert client.get(f"/api/v1/frames/{later}.jpg", headers=ADMIN).status_code == 200
+
+
+def test_detections_filter_names_an_unknown_relation(client: TestClient) -> None:
+    """GET /detections?relation= takes a relation of the vocabulary; another is a 422 on it."""
+    ok = client.get("/api/v1/detections?relation=cross_border", headers=ADMIN)
+    assert ok.status_code == 200, ok.text
+    bad = client.get("/api/v1/detections?relation=crossborder", headers=ADMIN)
+    assert bad.status_code == 422 and bad.json()["detail"][0]["loc"] == ["query", "relation"]

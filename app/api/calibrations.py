@@ -64,7 +64,11 @@ def get_version(camera_id: Id, version: Version, db: DB, _: Reader) -> Any:
     return cal_service.answer(cal_service.get_version(db, camera_id, version))
 
 
-@router.get("/{version}/report.png", response_class=Response)
+@router.get(
+    "/{version}/report.png",
+    response_class=Response,
+    responses={200: {"content": {"image/png": {}}, "description": "the fit's report"}},
+)
 def report(camera_id: Id, version: Version, db: DB, _: Reader) -> Response:
     """The PNG report of a fitted version (404 for versions entered by hand)."""
     cal = cal_service.get_version(db, camera_id, version, check=False)

@@ -121,7 +121,7 @@ def get_detections(
     _: Reader,
     page: Paging,
     camera_id: IdQ = None,
-    relation: Annotated[str | None, Query(max_length=24)] = None,
+    relation: Annotated[RelationName | None, Query()] = None,
     since: Annotated[Bound | None, Query(description="captured at or after")] = None,
 ) -> dict[str, Any]:
     """Stored detections, newest first (for the map's recent positions)."""

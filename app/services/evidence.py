@@ -12,6 +12,7 @@ from app.db.frame_models import Frame
 from app.errors import ConflictError, NotFoundError
 from app.geo import images
 from app.geo.errors import GeoError
+from app.rules.kinds import LABELS
 from app.services.alarms import get_alarm
 from app.services.views import overlay_items, view
 
@@ -63,10 +64,11 @@ def render(session: Session, alarm_id: int) -> bytes:
         x1, y1, x2, y2 = (int(round(c)) for c in det.bbox)
         cv2.rectangle(img, (x1, y1), (x2, y2), COLORS["box"], 2)
         dist = "" if det.distance_m is None else f" {det.distance_m:+.0f} m"
-        label = f"{det.cls} {det.relation}{dist}"
+        label = f"{det.cls} {LABELS.get(det.relation, det.relation)}{dist}"
         scale = max(img.shape[1] / 1600, 0.5)
         (tw, th), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
-        org = (x1, max(y1 - 6, th + 4))
+        # the whole label stays in the picture, even for a box at its right edge
+        org = (max(2, min(x1, img.shape[1] - tw - 4)), max(y1 - 6, th + 4))
         cv2.rectangle(
             img, (org[0] - 2, org[1] - th - 4), (org[0] + tw + 2, org[1] + 4), (0, 0, 0), -1
         )
