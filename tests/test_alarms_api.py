@@ -334,3 +334,26 @@ def test_evidence_label_of_a_box_at_the_right_edge_stays_in_the_picture(
     # left of the box, on the label's row: the label's black ground (the frame is 60..120)
     strip = img[y1 - 14 : y1 - 9, 1820:1870]
     assert (strip.max(axis=2) < 40).mean() > 0.5, strip.mean()
+
+
+def test_csv_export_leaves_empty_text_empty_and_still_guards_formulas(
+    client: TestClient,
+) -> None:
+    """An alarm without a note exports an empty note cell (not a lone apostrophe); a note
+    that looks like a formula is still quoted."""
+    s = make_site(client)
+    fast_alarms(client, s.mine_id)
+    objs = [
+        {"class": "excavator", "bbox": box(s.px["cross"]), "track_id": f"n{i}"} for i in range(2)
+    ]
+    _post(client, batch(s, objs, t0()))
+    plain, formula = sorted(
+        a["id"] for a in client.get("/api/v1/alarms", headers=ADMIN).json()["items"]
+    )
+    r = client.post(f"/api/v1/alarms/{formula}/acknowledge", headers=ADMIN, json={"note": "=1+1"})
+    assert r.status_code == 200, r.text
+    text = client.get("/api/v1/alarms/export.csv", headers=ADMIN).text
+    rows = {r["id"]: r for r in csv.DictReader(io.StringIO(text))}
+    assert rows[str(plain)]["note"] == ""
+    assert rows[str(formula)]["note"] == "'=1+1"
+    assert "'" not in {v for r in rows.values() for v in r.values()}

@@ -167,9 +167,15 @@ def export_csv(session: Session, f: AlarmFilter) -> str:
     w = csv.writer(buf)
     w.writerow(EXPORT_FIELDS)
     for a in _rows(session, f):
-        row = [_value(a, k) for k in EXPORT_FIELDS]
-        w.writerow(["'" + v if isinstance(v, str) and v[:1] in "=+-@\t\r" else v for v in row])
+        w.writerow([_csv_safe(_value(a, k)) for k in EXPORT_FIELDS])
     return buf.getvalue()
+
+
+def _csv_safe(v: Any) -> Any:
+    """A cell that a spreadsheet would take for a formula gets a leading apostrophe."""
+    if isinstance(v, str) and v and v[0] in "=+-@\t\r":
+        return "'" + v
+    return v
 
 
 def export_geojson(session: Session, f: AlarmFilter) -> dict[str, Any]:

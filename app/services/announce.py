@@ -96,4 +96,6 @@ def alarm_event(a: Alarm) -> dict[str, Any]:
         "opened_at": a.opened_at.isoformat(),
         "last_seen_at": a.last_seen_at.isoformat(),
         "ended_at": a.ended_at.isoformat() if a.ended_at else None,
+        "disposition": a.disposition,
+        "note": a.note,
     }

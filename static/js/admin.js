@@ -14,12 +14,12 @@ async function refreshLists() {
   const keys = (await api("/api-keys")).items;
   document.getElementById("key-list").replaceChildren(...keys.map((k) => el("li", {},
     `${k.name} ${k.prefix}… [${k.scopes.join(",")}]${k.revoked_at ? " revoked" : ""} `,
-    k.revoked_at ? "" : el("button", { type: "button", onclick: async () => { await api(`/api-keys/${k.id}`, { method: "DELETE" }); refreshLists(); } }, "Revoke"))));
+    k.revoked_at ? "" : el("button", { type: "button", onclick: (ev) => perform(ev.target.closest("form"), () => api(`/api-keys/${k.id}`, { method: "DELETE" })) }, "Revoke"))));
   const hooks = (await api("/webhooks")).items;
   document.getElementById("hook-list").replaceChildren(...hooks.map((h) => el("li", { "data-hook": h.id },
     `${h.url} [${h.event_types.join(",")}] ${h.enabled ? "" : "disabled: " + (h.disabled_reason ?? "")} `,
-    el("button", { type: "button", onclick: () => deliveries(h.id) }, "Deliveries"),
-    el("button", { type: "button", onclick: async () => { await api(`/webhooks/${h.id}/test`, { method: "POST" }); } }, "Test"))));
+    el("button", { type: "button", onclick: (ev) => perform(ev.target.closest("form"), () => deliveries(h.id)) }, "Deliveries"),
+    el("button", { type: "button", onclick: (ev) => perform(ev.target.closest("form"), () => api(`/webhooks/${h.id}/test`, { method: "POST" })) }, "Test"))));
 }
 
 async function deliveries(id) {
@@ -28,23 +28,44 @@ async function deliveries(id) {
   document.getElementById("hook-deliveries").replaceChildren(...items.map((a) => {
     const m = msgs.get(a.message_id);
     const resend = m && m.status !== "pending"
-      ? el("button", { type: "button", onclick: async () => { await api(`/webhooks/${id}/messages/${m.id}/resend`, { method: "POST" }); deliveries(id); } }, "Resend")
+      ? el("button", { type: "button", onclick: () => perform(document.getElementById("hook-form"), async () => { await api(`/webhooks/${id}/messages/${m.id}/resend`, { method: "POST" }); await deliveries(id); }) }, "Resend")
       : "";
     return el("li", {}, `${when(a.at)} ${m?.event_type ?? ""} → ${a.status_code ?? a.error} (${Math.round(a.duration_ms)} ms) ${m?.status ?? ""} `, resend);
   }));
 }
 
+// The cards of this module. A card shows the refusal of its last failed action until
+// the next success of any action here (each success reloads every card's list, so an
+// older message would describe a state that is gone).
+const CARDS = ["user-form", "key-form", "hook-form", "import-form"];
+
+function clearErrors() {
+  for (const id of CARDS) document.getElementById(id)?.querySelector(".error")?.remove();
+}
+
+function showError(card, message) {
+  card.querySelector(".error")?.remove();
+  card.append(el("p", { class: "error", role: "alert" }, message));
+}
+
+// run an action of a card (a submit or a button): on success every card's stale error
+// goes and the lists are reloaded; on failure the card says why
+async function perform(card, action) {
+  try {
+    await action();
+    await refreshLists();
+    clearErrors();
+  } catch (e) {
+    showError(card, e.message);
+  }
+}
+
 function form(id, handler) {
   document.getElementById(id).onsubmit = async (ev) => {
     ev.preventDefault();
-    ev.target.querySelector(".error")?.remove(); // a refusal is gone once the form is sent again
-    try {
-      await handler(new FormData(ev.target), ev.target);
-      await refreshLists();
-    } catch (e) {
-      ev.target.querySelector(".error")?.remove();
-      ev.target.append(el("p", { class: "error" }, e.message));
-    }
+    const card = ev.currentTarget;
+    card.querySelector(".error")?.remove(); // a refusal is gone once the form is sent again
+    await perform(card, () => handler(new FormData(card), card));
   };
 }
 

@@ -14,7 +14,7 @@ const PAGE = Math.min(500, Math.max(1, Number(new URLSearchParams(location.searc
 function row(a, fresh) {
   const mine = a.mine_id ? state.mines?.get(a.mine_id)?.name ?? `#${a.mine_id}` : "";
   const cam = state.cameras?.get(a.camera_id)?.name ?? `#${a.camera_id}`;
-  const actions = el("td", { class: "actions" });
+  const actions = el("td", { class: "actions" }, ...outcome(a));
   if (a.status !== "resolved") {
     actions.append(el("input", { class: "note", placeholder: "note", maxlength: 2000, "aria-label": `note for alarm ${a.id}` }));
   }
@@ -34,6 +34,16 @@ function row(a, fresh) {
     el("td", { class: `st-${a.status}`, "data-status": a.status }, label(a.status)),
     el("td", {}, mine), el("td", {}, cam), el("td", {}, when(a.opened_at)),
     el("td", {}, when(a.last_seen_at)), el("td", {}, out), actions);
+}
+
+// what was decided: a resolved alarm's disposition, and the note of a handled one
+function outcome(a) {
+  const parts = [];
+  if (a.status === "resolved" && a.disposition) {
+    parts.push(el("span", { class: "disposition", "data-disposition": a.disposition }, capitalised(a.disposition)));
+  }
+  if (a.status !== "open" && a.note) parts.push(el("span", { class: "alarm-note", title: a.note }, a.note));
+  return parts;
 }
 
 async function act(id, what, disposition) {
@@ -73,8 +83,15 @@ export function upsert(a, fresh) {
   const merged = { ...(old?.data ?? {}), ...a };
   const tr = row(merged, fresh);
   tr.hidden = !matches(merged);
-  if (old) old.tr.replaceWith(tr);
-  else tbody.prepend(tr);
+  if (old) {
+    // a note being typed survives the re-render (live updates arrive while one types)
+    const typing = old.tr.querySelector(".note");
+    const keep = tr.querySelector(".note");
+    const focused = typing && document.activeElement === typing;
+    if (typing && keep) keep.value = typing.value;
+    old.tr.replaceWith(tr);
+    if (focused && keep) keep.focus();
+  } else tbody.prepend(tr);
   rows.set(a.id, { tr, data: merged });
   showCount();
 }

@@ -13,12 +13,12 @@ export function describe(detail) {
   return JSON.stringify(detail);
 }
 
-export async function api(path, { method = "GET", body } = {}) {
+export async function api(path, { method = "GET", body, signal } = {}) {
   const headers = {};
   if (body !== undefined) headers["Content-Type"] = "application/json";
   if (method !== "GET") headers["X-CSRF-Token"] = csrf();
   const r = await fetch(`/api/v1${path}`, {
-    method, headers, credentials: "same-origin",
+    method, headers, credentials: "same-origin", signal,
     body: body === undefined ? undefined : JSON.stringify(body),
   });
   if (!r.ok) {

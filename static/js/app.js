@@ -3,7 +3,7 @@ import { api } from "./api.js";
 import { el } from "./dom.js";
 import { initMap, showAlarm, showCameraView, getMap, refreshDetections } from "./map.js";
 import { loadAlarms, upsert, beep } from "./alarms.js";
-import { showCamera, markPixel } from "./camera.js";
+import { showCamera, refreshCamera, markPixel } from "./camera.js";
 import { showDetail } from "./detail.js";
 import { drawChart } from "./charts.js";
 import { initAdmin, pickMap } from "./admin.js";
@@ -53,7 +53,7 @@ function live() {
     soon(refreshDetections, 3000);
     showCameraView(state.cameras.get(f.camera_id), f.ptz);
     const sel = document.getElementById("cam-select");
-    if (!document.getElementById("tab-camera").hidden && Number(sel.value) === f.camera_id) showCamera(state, f.camera_id);
+    if (!document.getElementById("tab-camera").hidden && Number(sel.value) === f.camera_id) refreshCamera(state, f.camera_id);
   });
 }
 
@@ -83,11 +83,12 @@ async function start(me) {
     if (editing() || takeMapClick(lat, lng) || pickMap(lat, lng) || !state.shownFrame) return;
     // where this map point falls in the picture of the camera shown in the camera tab
     const f = state.shownFrame;
-    const r = (await api(`/cameras/${state.shownCamera}/project`, {
+    const cam = state.shownCamera;
+    const r = (await api(`/cameras/${cam}/project`, {
       method: "POST", body: { ptz: f.ptz, points: [[lng, lat]] } })).results[0];
     const out = document.getElementById("cam-pick");
     if (r.in_frame) {
-      markPixel(r.u, r.v);
+      if (!markPixel(r.u, r.v, cam)) return; // another camera is shown now
       out.textContent = `map point → pixel (${Math.round(r.u)}, ${Math.round(r.v)})${r.visible ? "" : ", hidden by terrain"}`;
     } else {
       out.textContent = "that map point is outside the picture";
