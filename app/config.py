@@ -103,6 +103,9 @@ class Settings(BaseSettings):
     frame_ttl_s: float = Field(default=86400.0, gt=0, description="non-evidence frames expire")
     evidence_window_s: float = Field(default=30.0, ge=0, description="frame-to-detection gap")
     max_future_s: float = Field(default=300.0, ge=0, description="captured_at ahead of now")
+    resolve_undo_s: float = Field(
+        default=10.0, gt=0, le=3600, description="seconds in which a resolver may undo it"
+    )
 
     # live event streams (SSE)
     max_event_streams: int = Field(default=500, ge=1, description="open streams per process")

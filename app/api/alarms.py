@@ -5,11 +5,11 @@ from __future__ import annotations
 from datetime import date, datetime
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Depends, Query
+from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import JSONResponse, Response
 from pydantic import Field
 
-from app.api.deps import DB, Operator, Reader
+from app.api.deps import DB, Operator, Reader, get_settings
 from app.api.params import Bound, Id, IdQ, Paging
 from app.api.schemas import DetectionOut, In, Out, Uncertainty
 from app.rules.kinds import AlarmKindName, AlarmStatusName, DispositionName
@@ -163,6 +163,12 @@ class ResolveIn(In):
     note: str = Field(default="", max_length=4000)
 
 
+class UndoIn(In):
+    """An undo of a resolution."""
+
+    note: str = Field(default="", max_length=4000)
+
+
 def alarm_filter(
     status: Annotated[AlarmStatusName | None, Query()] = None,
     kind: Annotated[Kind | None, Query()] = None,
@@ -233,6 +239,19 @@ def acknowledge(alarm_id: Id, body: AckIn, db: DB, who: Operator) -> Any:
 def resolve(alarm_id: Id, body: ResolveIn, db: DB, who: Operator) -> Any:
     """Close an alarm as confirmed or a false positive."""
     a = alarm_service.resolve(db, alarm_id, who.actor, body.disposition, body.note)
+    db.commit()
+    return a
+
+
+@router.post("/alarms/{alarm_id}/undo-resolve", response_model=AlarmOut)
+def undo_resolve(
+    alarm_id: Id, db: DB, who: Operator, request: Request, body: UndoIn | None = None
+) -> Any:
+    """Put back an alarm the caller resolved less than PITWATCH_RESOLVE_UNDO_S ago (default
+    10 s) to open or acknowledged; 403 for another user's resolution, 409 after the window."""
+    window = get_settings(request).resolve_undo_s
+    note = body.note if body else ""
+    a = alarm_service.undo_resolve(db, alarm_id, who.actor, window, note)
     db.commit()
     return a
 

@@ -117,9 +117,11 @@ class UiConfig(Out):
     """What the dashboard needs to know besides the API."""
 
     tile_layers: list[TileLayer] = Field(description="besides the offline hillshade")
+    resolve_undo_s: float = Field(description="seconds in which a resolution can be undone")
 
 
 @router.get("/ui-config", response_model=UiConfig)
 def ui_config(request: Request, _: Reader) -> dict[str, Any]:
-    """What the dashboard needs to know: base map tile layers (besides the offline hillshade)."""
-    return {"tile_layers": get_settings(request).tile_layer_list()}
+    """What the dashboard needs to know: tile layers (besides the hillshade), the undo window."""
+    settings = get_settings(request)
+    return {"tile_layers": settings.tile_layer_list(), "resolve_undo_s": settings.resolve_undo_s}

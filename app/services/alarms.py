@@ -1,4 +1,5 @@
-"""The alarm workflow and queries: list, detail, acknowledge, resolve, exports, statistics."""
+"""The alarm workflow and queries: list, detail, acknowledge, resolve (and its undo),
+exports, statistics."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
-from sqlalchemy import Select, select
+from sqlalchemy import Select, select, update
 from sqlalchemy.orm import Session
 
 from app.db.alarm_models import Alarm
@@ -17,7 +18,7 @@ from app.db.detection_models import Detection
 from app.db.lookup import get_or_404
 from app.db.models import AuditEntry
 from app.db.pagination import paginate
-from app.errors import ConflictError
+from app.errors import ConflictError, ForbiddenError
 from app.rules.kinds import AlarmStatus
 from app.services.announce import Change, alarm_changed
 
@@ -124,6 +125,53 @@ def resolve(session: Session, alarm_id: int, actor: str, disposition: str, note:
         a.note = note
     details = {"disposition": disposition, "note": note}
     alarm_changed(session, a, Change.RESOLVED, actor, details)
+    return a
+
+
+def undo_resolve(
+    session: Session,
+    alarm_id: int,
+    actor: str,
+    window_s: float,
+    note: str = "",
+    now: datetime | None = None,
+) -> Alarm:
+    """resolved → the status it had before (open or acknowledged), by the resolver only and
+    within `window_s` seconds of the resolution (server clock)."""
+    a = get_alarm(session, alarm_id)
+    if a.status != AlarmStatus.RESOLVED or a.resolved_at is None:
+        raise ConflictError(
+            f"alarm {alarm_id} is {a.status}; only a resolved alarm can be put back"
+        )
+    if a.resolved_by != actor:
+        raise ForbiddenError(f"alarm {alarm_id} was resolved by someone else; only they can undo")
+    age = ((now or datetime.now(UTC)) - a.resolved_at).total_seconds()
+    if age >= window_s:
+        raise ConflictError(
+            f"a resolution can be undone within {window_s:g} s; alarm {alarm_id} was "
+            f"resolved {age:.0f} s ago"
+        )
+    # acknowledge is the only way to acknowledged_at, and resolve keeps it: the status before
+    back = AlarmStatus.ACKNOWLEDGED if a.acknowledged_at is not None else AlarmStatus.OPEN
+    disposition = a.disposition
+    # compare-and-set: of two undos at once, only one still finds this resolution
+    done = session.execute(
+        update(Alarm)
+        .where(
+            Alarm.id == a.id,
+            Alarm.status == AlarmStatus.RESOLVED.value,
+            Alarm.resolved_at == a.resolved_at,
+        )
+        .values(status=back.value, disposition=None, resolved_by=None, resolved_at=None)
+        .execution_options(synchronize_session=False)
+    )
+    if done.rowcount != 1:  # type: ignore[attr-defined]
+        raise ConflictError(f"alarm {alarm_id} is no longer resolved")
+    session.refresh(a)
+    if note:
+        a.note = note
+    details = {"status": back.value, "disposition": disposition, "note": note}
+    alarm_changed(session, a, Change.RESOLUTION_UNDONE, actor, details)
     return a
 
 

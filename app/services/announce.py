@@ -1,13 +1,14 @@
 """One function for "this alarm changed": the audit row, the live event and the outbox
 message of every alarm transition, written in the caller's transaction.
 
-| change       | audit action      | live event    | webhook                          |
-|--------------|-------------------|---------------|----------------------------------|
-| raised       | alarm.raise       | alarm.raised  | alarm.raised                     |
-| updated      | (none)            | alarm.updated | alarm.updated, once a minute     |
-| ended        | alarm.episode_end | alarm.updated | alarm.updated                    |
-| acknowledged | alarm.acknowledge | alarm.updated | alarm.acknowledged               |
-| resolved     | alarm.resolve     | alarm.updated | alarm.resolved                   |
+| change            | audit action       | live event    | webhook                      |
+|-------------------|--------------------|---------------|------------------------------|
+| raised            | alarm.raise        | alarm.raised  | alarm.raised                 |
+| updated           | (none)             | alarm.updated | alarm.updated, once a minute |
+| ended             | alarm.episode_end  | alarm.updated | alarm.updated                |
+| acknowledged      | alarm.acknowledge  | alarm.updated | alarm.acknowledged           |
+| resolved          | alarm.resolve      | alarm.updated | alarm.resolved               |
+| resolution undone | alarm.resolve_undo | alarm.updated | alarm.updated (status back)  |
 """
 
 from __future__ import annotations
@@ -46,6 +47,10 @@ class Change(Enum):
         "alarm.acknowledge", EventType.ALARM_UPDATED, EventType.ALARM_ACKNOWLEDGED
     )
     RESOLVED = _Effects("alarm.resolve", EventType.ALARM_UPDATED, EventType.ALARM_RESOLVED)
+    # receivers that acted on alarm.resolved see the alarm back as open or acknowledged
+    RESOLUTION_UNDONE = _Effects(
+        "alarm.resolve_undo", EventType.ALARM_UPDATED, EventType.ALARM_UPDATED
+    )
 
 
 @dataclass(frozen=True)

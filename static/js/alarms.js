@@ -1,8 +1,9 @@
 // The alarm list: server-side filters (status, kind, mine, camera, time), paging, live
-// updates over /events, acknowledge and resolve with a note.
+// updates over /events, acknowledge and resolve with a note, and undo a resolution made here.
 import { api } from "./api.js";
 import { el, when } from "./dom.js";
 import { showAlarm } from "./map.js";
+import { offerUndo, undoButton, undoWindow } from "./undo.js";
 import { capitalised, label, terms } from "./vocab.js";
 
 const rows = new Map();
@@ -15,6 +16,8 @@ function row(a, fresh) {
   const mine = a.mine_id ? state.mines?.get(a.mine_id)?.name ?? `#${a.mine_id}` : "";
   const cam = state.cameras?.get(a.camera_id)?.name ?? `#${a.camera_id}`;
   const actions = el("td", { class: "actions" }, ...outcome(a));
+  const undo = a.status === "resolved" ? undoButton(a.id, undone) : null;
+  if (undo) actions.append(undo);
   if (a.status !== "resolved") {
     actions.append(el("input", { class: "note", placeholder: "note", maxlength: 2000, "aria-label": `note for alarm ${a.id}` }));
   }
@@ -51,11 +54,18 @@ async function act(id, what, disposition) {
   const body = what === "resolve" ? { disposition, note } : { note };
   try {
     const a = await api(`/alarms/${id}/${what}`, { method: "POST", body });
+    if (what === "resolve") await offerUndo(id);
     upsert(a, false);
     showAlarm(a);
   } catch (e) {
     document.querySelector(`tr[data-alarm="${id}"] .actions`)?.append(el("span", { class: "error" }, ` ${e.message}`));
   }
+}
+
+// an alarm put back by its undo
+export function undone(a) {
+  upsert(a, false);
+  showAlarm(a);
 }
 
 function filters() {
@@ -134,6 +144,7 @@ function choices(id, pairs) {
 
 export async function loadAlarms(s) {
   state = s;
+  undoWindow(); // fetched now, so that an undo is offered as soon as a resolution answers
   choices("f-status", terms("alarm_statuses").map((t) => [t.value, t.label]));
   choices("f-kind", terms("alarm_kinds").map((t) => [t.value, t.label]));
   choices("f-mine", [...s.mines.values()].map((m) => [m.id, m.name]));

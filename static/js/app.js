@@ -1,7 +1,7 @@
 // Entry point: sign-in, tabs, live events.
 import { api } from "./api.js";
 import { el } from "./dom.js";
-import { initMap, showAlarm, showCameraView, getMap, refreshDetections } from "./map.js";
+import { initMap, showAlarm, showCameraView, getMap, refreshDetections, noteFrame } from "./map.js";
 import { loadAlarms, upsert, beep } from "./alarms.js";
 import { showCamera, refreshCamera, markPixel } from "./camera.js";
 import { showDetail } from "./detail.js";
@@ -52,6 +52,7 @@ function live() {
     const f = JSON.parse(e.data);
     soon(refreshDetections, 3000);
     showCameraView(state.cameras.get(f.camera_id), f.ptz);
+    noteFrame(f); // the camera's health colour
     const sel = document.getElementById("cam-select");
     if (!document.getElementById("tab-camera").hidden && Number(sel.value) === f.camera_id) refreshCamera(state, f.camera_id);
   });

@@ -200,6 +200,8 @@ async function load(state, id) {
   view.ctrl?.abort();
   const ctrl = new AbortController();
   Object.assign(view, { ctrl, loading: id, again: false });
+  const box = document.getElementById("cam-view");
+  box.dataset.loading = String(id); // while a picture is on its way (tests wait on it)
   const switching = view.shown?.id !== id;
   if (switching) document.getElementById("cam-view").classList.add("cam-switching");
   try {
@@ -215,6 +217,7 @@ async function load(state, id) {
       const again = view.again;
       Object.assign(view, { ctrl: null, loading: null, again: false });
       if (again) load(state, id);
+      else delete box.dataset.loading;
     }
   }
 }

@@ -1,7 +1,10 @@
-// The map: offline DEM hillshade base, optional tiles, mines by state, zones, cameras with
-// a wedge for their view direction and their live footprint, recent located detections,
-// open alarms.
+// The map: offline DEM hillshade base, optional tiles, mines by state with their names,
+// zones, cameras coloured by the age of their newest frame with a wedge for their view
+// direction and their live footprint, recent located detections, open alarms (clustered
+// where they pile up), a legend and a scale bar. A click on an alarm opens its detail, on a
+// camera (marker or side-panel entry) the camera view.
 import * as L from "/static/vendor/leaflet/leaflet-src.esm.js";
+import { markerClusterGroup } from "/static/vendor/leaflet.markercluster/markercluster.js";
 import { api } from "./api.js";
 import { el } from "./dom.js";
 import { ellipse, wedge } from "./geo.js";
@@ -9,11 +12,18 @@ import { colour, hasRelationColour, relationColour } from "./palette.js";
 import { label, terms } from "./vocab.js";
 
 let map;
+let state; // the app's shared state: show(tab), openDetail(id), cameras, mines
 const layers = {};
 const cameraViews = new Map(); // camera id -> { key, shapes: [footprint, wedge] }
 const alarmMarkers = new Map(); // open alarm id -> { marker, mineId }
 const mineShapes = new Map(); // mine id -> { layer, mine }
 const RECENT_MIN = 60; // detections of the last hour are drawn
+const cameraMarks = new Map(); // camera id -> { marker, camera, lastFrameAt (ms or null) }
+// a camera's health by the age of its newest frame: online under 2 min, stale under 10 min,
+// offline after that or with no frame at all
+const HEALTH = [["online", 2 * 60000], ["stale", 10 * 60000]];
+const HEALTH_LABEL = { online: "online", stale: "stale", offline: "offline" };
+const HEALTH_EVERY_MS = 15000; // ages are re-judged this often (frames also update them live)
 
 function mineStyle(m, openMines) {
   if (openMines.has(m.id)) return { color: colour("mine-alarm"), weight: 3, fillOpacity: 0.25 };
@@ -21,20 +31,34 @@ function mineStyle(m, openMines) {
   return { color: colour("mine-valid"), weight: 2, fillOpacity: 0.15 };
 }
 
-// the key to the detection colours: every relation of the vocabulary that has a colour
+// the key to the detection colours (every relation of the vocabulary that has a colour) and
+// to the camera health colours; folded away on a phone-sized screen, a tap opens it
 function legend() {
-  const box = el("div", { class: "map-legend", id: "map-legend" }, el("strong", {}, "Detections"));
+  const box = el("details", { class: "map-legend", id: "map-legend" },
+    el("summary", {}, "Legend"), el("strong", {}, "Detections"));
+  box.open = !matchMedia("(max-width: 700px)").matches;
   for (const t of terms("relations").filter((r) => hasRelationColour(r.value))) {
     box.append(el("div", { "data-relation": t.value },
       el("span", { class: "sw", style: `background:${relationColour(t.value)}` }), t.label));
+  }
+  box.append(el("strong", {}, "Cameras"));
+  for (const h of Object.keys(HEALTH_LABEL)) {
+    box.append(el("div", { "data-health": h },
+      el("span", { class: "sw cam", style: `background:${colour(`cam-${h}`)}` }), healthText(h)));
   }
   const control = L.control({ position: "bottomleft" });
   control.onAdd = () => { L.DomEvent.disableClickPropagation(box); return box; };
   return control;
 }
 
-export async function initMap(state) {
-  map = L.map("map", { preferCanvas: false }).setView([0, 0], 2);
+function healthText(h) {
+  return { online: "online (frame < 2 min)", stale: "stale (frame < 10 min)", offline: "offline / no frame" }[h];
+}
+
+export async function initMap(appState) {
+  state = appState;
+  // a maxZoom of its own (the clustering needs one; the tile layers go to 19)
+  map = L.map("map", { preferCanvas: false, maxZoom: 19 }).setView([0, 0], 2);
   const base = {};
   const dems = (await api("/dems")).items;
   for (const d of dems) {
@@ -48,20 +72,39 @@ export async function initMap(state) {
   // the offline hillshade is the default; tile layers (they need the internet) only on request
   const offline = Object.entries(base).find(([name]) => name.startsWith("Hillshade"));
   if (offline) offline[1].addTo(map);
-  for (const k of ["mines", "zones", "footprints", "cameras", "detections", "alarms", "picked", "edit"]) {
+  // mine labels above the shapes but under the markers, so they never hide an alarm
+  map.createPane("mine-labels").style.zIndex = 450;
+  for (const k of ["mines", "zones", "footprints", "cameras", "detections", "picked", "edit"]) {
     layers[k] = L.layerGroup().addTo(map);
   }
+  // open alarms of one spot (the flood of one machine's excursions) merge into a counted
+  // cluster; a click zooms in, and at the deepest zoom spreads them out to be clicked
+  layers.alarms = markerClusterGroup({
+    // no animation: while it runs the plugin marks the whole map pane, and every marker
+    // (the editor's vertex handles too) would slide for 0.3 s after each zoom
+    animate: false,
+    maxClusterRadius: 40, showCoverageOnHover: false, spiderfyOnMaxZoom: true,
+    spiderLegPolylineOptions: { weight: 1.5, color: colour("ink"), opacity: 0.6 },
+    iconCreateFunction: (cluster) => {
+      const n = cluster.getChildCount();
+      return L.divIcon({ className: "alarm-cluster", iconSize: [34, 34],
+        html: el("div", { "data-count": n, title: `${n} open alarms` }, el("span", {}, n)) });
+    },
+  }).addTo(map);
   L.control.layers(base, {
     "Licensed areas": layers.mines, "Restricted zones": layers.zones, "Cameras": layers.cameras,
     "Camera footprints": layers.footprints, "Detections, last hour": layers.detections, "Open alarms": layers.alarms,
   }).addTo(map);
   legend().addTo(map);
+  map.on("zoomend", declutter);
+  L.control.scale({ metric: true, imperial: false, position: "bottomright", maxWidth: 160 }).addTo(map);
+  setInterval(judgeCameras, HEALTH_EVERY_MS);
   await refreshMap(state);
   const shown = [...layers.mines.getLayers(), ...layers.cameras.getLayers()];
   if (shown.length) map.fitBounds(L.featureGroup(shown).getBounds().pad(0.2));
 }
 
-export async function refreshMap(state) {
+export async function refreshMap() {
   const [mines, zones, cams, alarms] = await Promise.all([
     api("/mines?limit=500"), api("/restricted-zones?limit=500"), api("/cameras?limit=500"),
     api("/alarms?status=open&limit=500"),
@@ -73,12 +116,18 @@ export async function refreshMap(state) {
   for (const k of ["mines", "zones", "cameras", "footprints", "alarms"]) layers[k].clearLayers();
   mineShapes.clear();
   cameraViews.clear();
+  cameraMarks.clear();
   alarmMarkers.clear();
   const list = document.getElementById("mine-list");
   list.replaceChildren();
   for (const m of mines.items) {
-    const g = L.geoJSON(m.licensed_area, { style: mineStyle(m, openMines) });
-    g.bindTooltip(() => el("span", {}, `${m.name} (${m.licence_no})`));
+    // the mine's name on its licence, always shown (text nodes: a name is never markup)
+    const g = L.geoJSON(m.licensed_area, {
+      style: mineStyle(m, openMines),
+      onEachFeature: (_f, shape) => shape.bindTooltip(
+        el("span", { "data-mine": m.id }, el("strong", {}, m.name), " ", el("small", {}, m.licence_no)),
+        { permanent: true, direction: "center", className: "mine-label", interactive: false, pane: "mine-labels" }),
+    });
     g.addTo(layers.mines);
     mineShapes.set(m.id, { layer: g, mine: m });
     const state_ = openMines.has(m.id) ? "open alarm" : m.licence_valid_today ? "" : "licence expired";
@@ -93,13 +142,78 @@ export async function refreshMap(state) {
   clist.replaceChildren();
   await Promise.all(cams.items.map((c) => drawCamera(c, clist)));
   for (const a of alarms.items) addAlarmMarker(a);
+  declutter();
   await refreshDetections();
 }
 
+// the camera tab with this camera, as if chosen there
+function openCamera(id) {
+  const sel = document.getElementById("cam-select");
+  if (![...sel.options].some((o) => o.value === String(id))) {
+    sel.append(el("option", { value: id }, state.cameras.get(id)?.name ?? `#${id}`));
+  }
+  sel.value = String(id);
+  state.show("camera");
+}
+
+function healthOf(lastFrameAt) {
+  if (lastFrameAt == null) return "offline";
+  const age = Date.now() - lastFrameAt;
+  return HEALTH.find(([, limit]) => age < limit)?.[0] ?? "offline";
+}
+
+function ageText(lastFrameAt) {
+  if (lastFrameAt == null) return "no frame yet";
+  const s = Math.max(0, Math.round((Date.now() - lastFrameAt) / 1000));
+  if (s < 120) return `last frame ${s} s ago`;
+  if (s < 7200) return `last frame ${Math.round(s / 60)} min ago`;
+  return `last frame ${Math.round(s / 3600)} h ago`;
+}
+
+// colour a camera's marker and list entry by the age of its newest frame
+function judgeCamera(entry) {
+  const h = healthOf(entry.lastFrameAt);
+  entry.marker.setStyle({ fillColor: colour(`cam-${h}`) });
+  entry.marker.getElement()?.setAttribute("data-health", h);
+  const li = document.querySelector(`#camera-list li[data-camera="${entry.camera.id}"]`);
+  if (li) {
+    li.dataset.health = h;
+    li.title = `${HEALTH_LABEL[h]}, ${ageText(entry.lastFrameAt)}`;
+    const dot = li.querySelector(".cam-dot");
+    if (dot) dot.style.background = colour(`cam-${h}`);
+    const age = li.querySelector(".age");
+    if (age) age.textContent = ` ${HEALTH_LABEL[h]}`;
+  }
+}
+
+function judgeCameras() {
+  for (const entry of cameraMarks.values()) judgeCamera(entry);
+}
+
+// a new frame of a camera (live event): its health follows at once
+export function noteFrame(f) {
+  const entry = cameraMarks.get(f.camera_id);
+  const t = Date.parse(f.captured_at);
+  if (!entry || Number.isNaN(t)) return;
+  if (entry.lastFrameAt == null || t > entry.lastFrameAt) entry.lastFrameAt = t;
+  judgeCamera(entry);
+}
+
 async function drawCamera(c, clist) {
-  L.circleMarker([c.latitude, c.longitude], { radius: 7, color: colour("camera"), fillOpacity: 0.9, className: "camera-marker" })
-    .bindTooltip(() => el("span", {}, c.name)).addTo(layers.cameras);
-  clist.append(el("li", { "data-camera": c.id }, c.name, el("small", { class: "muted view" })));
+  // the blue ring says camera, the fill its health
+  const entry = { camera: c, lastFrameAt: null };
+  entry.marker = L.circleMarker([c.latitude, c.longitude], {
+    radius: 8, weight: 3, color: colour("camera"), fillColor: colour("cam-offline"), fillOpacity: 0.95,
+    className: "camera-marker",
+  }).bindTooltip(() => el("span", {}, `${c.name}: ${HEALTH_LABEL[healthOf(entry.lastFrameAt)]}, ${ageText(entry.lastFrameAt)}`))
+    .on("click", () => openCamera(c.id))
+    .on("add", () => judgeCamera(entry)); // the layer switch makes a new element
+  cameraMarks.set(c.id, entry);
+  entry.marker.addTo(layers.cameras);
+  clist.append(el("li", { "data-camera": c.id, tabindex: 0, role: "button", onclick: () => openCamera(c.id),
+    onkeydown: (e) => { if (e.key === "Enter" || e.key === " ") { e.preventDefault(); openCamera(c.id); } } },
+  el("span", { class: "cam-dot" }), c.name, el("small", { class: "muted age" }), el("small", { class: "muted view" })));
+  judgeCamera(entry);
   let f;
   try {
     if (!c.last_activity_at) throw new Error("never sent anything");
@@ -108,6 +222,7 @@ async function drawCamera(c, clist) {
     clist.querySelector(`li[data-camera="${c.id}"] .view`).textContent = " no frame yet";
     return;
   }
+  noteFrame(f);
   await showCameraView(c, f.ptz);
 }
 
@@ -132,6 +247,7 @@ export async function showCameraView(c, ptz) {
         .bindTooltip(() => el("span", {}, `${c.name}: looking ${Math.round(p.azimuth_deg)}°, ${p.hfov_deg.toFixed(1)}° wide`))
         .addTo(layers.cameras),
     ];
+    cameraMarks.get(c.id)?.marker.bringToFront(); // the camera stays clickable over its wedge
     if (out) out.textContent = ` ${Math.round(p.azimuth_deg)}°`;
   } catch (e) {
     if (out) out.textContent = ` ${e.message}`;
@@ -153,6 +269,25 @@ export async function refreshDetections() {
   }
 }
 
+// mine labels that would overlap one already shown are hidden (a mine with an open alarm
+// is labelled first); they come back as the map zooms in
+function declutter() {
+  const open = new Set([...alarmMarkers.values()].map((x) => x.mineId));
+  const order = [...mineShapes.values()].sort((a, b) => open.has(b.mine.id) - open.has(a.mine.id));
+  const shown = [];
+  for (const { layer } of order) {
+    for (const shape of layer.getLayers()) {
+      const tip = shape.getTooltip()?.getElement();
+      if (!tip) continue;
+      tip.classList.remove("mine-label-crowded");
+      const r = tip.getBoundingClientRect();
+      const hit = shown.some((o) => r.left < o.right && o.left < r.right && r.top < o.bottom && o.top < r.bottom);
+      tip.classList.toggle("mine-label-crowded", hit);
+      if (!hit) shown.push(r);
+    }
+  }
+}
+
 function restyle() {
   // mines with an open alarm red, the open-alarm badge
   const open = new Set([...alarmMarkers.values()].map((x) => x.mineId).filter((x) => x));
@@ -162,12 +297,15 @@ function restyle() {
 
 // an alarm on the map while it is open; gone once acknowledged or resolved
 export function showAlarm(a) {
-  alarmMarkers.get(a.id)?.marker.remove();
+  const old = alarmMarkers.get(a.id);
+  if (old) layers.alarms.removeLayer(old.marker); // (a clustered marker is not on the map itself)
   alarmMarkers.delete(a.id);
   if (a.status === "open" && a.latitude != null) {
-    const icon = L.divIcon({ className: "", html: '<div class="alarm-marker"></div>', iconSize: [14, 14] });
+    const icon = L.divIcon({ className: "", html: el("div", { class: "alarm-marker", "data-alarm": a.id }), iconSize: [14, 14] });
     const marker = L.marker([a.latitude, a.longitude], { icon, title: `alarm ${a.id}` })
-      .bindTooltip(() => el("span", {}, `alarm ${a.id}: ${label(a.kind)}`)).addTo(layers.alarms);
+      .bindTooltip(() => el("span", {}, `alarm ${a.id}: ${label(a.kind)}`))
+      .on("click", () => state.openDetail(a.id)); // the same detail as the alarm list opens
+    layers.alarms.addLayer(marker);
     alarmMarkers.set(a.id, { marker, mineId: a.mine_id });
   }
   restyle();

@@ -276,6 +276,8 @@ def test_alarm_filters_paging_and_wall_screen(browser, tmp_path: Path) -> None: 
         page.click("button[data-tab=camera]")
         page.set_viewport_size({"width": 1920, "height": 1080})
         page.wait_for_function("document.getElementById('cam-info').textContent.includes('pan')")
+        # the picture settled (no load in flight: the picture element is not being replaced)
+        page.wait_for_function("!document.getElementById('cam-view').dataset.loading")
         # the picture fits the wall screen's height: canvas and image stay aligned
         img = page.locator("#cam-img").bounding_box()
         canvas = page.locator("#cam-canvas").bounding_box()

@@ -1,0 +1,52 @@
+// Undo of a disposition: for the server's window (GET /auth/ui-config resolve_undo_s) after
+// Confirm / False positive in this page, an "Undo (N s)" button puts the alarm back as it was.
+import { api } from "./api.js";
+import { el } from "./dom.js";
+
+const deadlines = new Map(); // alarm id → time (performance.now() ms) the offer ends
+let windowS; // a promise of the window in seconds
+
+export function undoWindow() {
+  windowS ??= api("/auth/ui-config").then((c) => c.resolve_undo_s ?? 10, () => 10);
+  return windowS;
+}
+
+// after a resolution made here: offer its undo (counted from the answer: never past the server's end)
+export async function offerUndo(id) {
+  const s = await undoWindow();
+  deadlines.set(id, performance.now() + s * 1000);
+}
+
+// the undo button of a resolved alarm while its offer lasts, else null; `onUndone(alarm)`
+// gets the alarm as the server put it back
+export function undoButton(id, onUndone) {
+  const until = deadlines.get(id);
+  const left = () => Math.ceil((until - performance.now()) / 1000);
+  if (!until || left() <= 0) {
+    deadlines.delete(id);
+    return null;
+  }
+  const b = el("button", { class: "undo", type: "button", "data-alarm": id }, `Undo (${left()} s)`);
+  let shown = false;
+  const tick = setInterval(() => {
+    if (b.isConnected) shown = true;
+    else if (shown) { clearInterval(tick); return; } // the row was redrawn: its own button counts
+    const n = left();
+    if (n <= 0) {
+      clearInterval(tick);
+      deadlines.delete(id);
+      b.remove();
+    } else b.textContent = `Undo (${n} s)`;
+  }, 250);
+  b.addEventListener("click", async () => {
+    b.disabled = true;
+    clearInterval(tick);
+    deadlines.delete(id);
+    try {
+      onUndone(await api(`/alarms/${id}/undo-resolve`, { method: "POST", body: {} }));
+    } catch (e) {
+      b.replaceWith(el("span", { class: "error" }, ` ${e.message}`));
+    }
+  });
+  return b;
+}
