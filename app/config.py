@@ -5,6 +5,7 @@ from __future__ import annotations
 import ipaddress
 from functools import lru_cache
 from pathlib import Path
+from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -103,6 +104,12 @@ class Settings(BaseSettings):
     frame_ttl_s: float = Field(default=86400.0, gt=0, description="non-evidence frames expire")
     evidence_window_s: float = Field(default=30.0, ge=0, description="frame-to-detection gap")
     max_future_s: float = Field(default=300.0, ge=0, description="captured_at ahead of now")
+    incident_gap_s: float = Field(
+        default=900.0, ge=0, description="episodes of a mine this close in time: one incident"
+    )
+    incident_escalate_m: float = Field(
+        default=50.0, gt=0, description="further outside than at the last alert: alert again"
+    )
     resolve_undo_s: float = Field(
         default=10.0, gt=0, le=3600, description="seconds in which a resolver may undo it"
     )
@@ -140,6 +147,29 @@ class Settings(BaseSettings):
     )
     camera_offline_s: float = Field(default=600.0, gt=0, description="silent: camera.offline")
     public_url: str | None = Field(default=None, description="base URL in webhook links")
+    site_timezone: str | None = Field(
+        default=None,
+        description="IANA time zone the dashboard shows times in (e.g. Asia/Shanghai); "
+        "unset or empty: each browser's own",
+    )
+
+    @field_validator("site_timezone")
+    @classmethod
+    def _zone_is_known(cls, v: str | None) -> str | None:
+        """An IANA zone name that zoneinfo knows (empty: none)."""
+        v = (v or "").strip()
+        if not v:
+            return None
+        try:
+            ZoneInfo(v)
+        except (ZoneInfoNotFoundError, ValueError) as exc:
+            raise ValueError(f"not an IANA time zone: {v!r} (e.g. Asia/Shanghai)") from exc
+        return v
+
+    def site_zone(self) -> ZoneInfo | None:
+        """The site's time zone, if one is set."""
+        return ZoneInfo(self.site_timezone) if self.site_timezone else None
+
     tile_layers: str = Field(
         default="OpenStreetMap|https://tile.openstreetmap.org/{z}/{x}/{y}.png|© OpenStreetMap",
         description="dashboard base maps: name|url template|attribution, separated by ;",

@@ -110,6 +110,20 @@ def client(db_url: str, tmp_path: Path) -> Iterator[TestClient]:
         yield c
 
 
+@pytest.fixture
+def hooked(db_url: str, tmp_path: Path) -> Iterator[TestClient]:
+    """A client of an app with a webhook endpoint for every event (not delivered)."""
+    settings = make_settings(db_url, tmp_path, run_worker=False, webhook_allow_private=True)
+    with TestClient(create_app(settings)) as c:
+        r = c.post(
+            "/api/v1/webhooks",
+            headers=ADMIN,
+            json={"url": "http://127.0.0.1:9/hook", "event_types": ["*"]},
+        )
+        assert r.status_code == 201, r.text
+        yield c
+
+
 def upload_dem(client: TestClient, filename: str, nodata: float | None = None) -> dict:
     """Upload one of the shared DEMs; returns the response body."""
     data = {"name": filename.split(".")[0]}

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -23,20 +22,6 @@ from app.main import create_app
 from app.services import alarms as alarm_service
 from tests.conftest import ADMIN, make_settings
 from tests.ingest_helpers import fast_alarms, make_site, raise_alarm
-
-
-@pytest.fixture
-def hooked(db_url: str, tmp_path: Path) -> Iterator[TestClient]:
-    """A client of an app with a webhook endpoint for every event (not delivered)."""
-    settings = make_settings(db_url, tmp_path, run_worker=False, webhook_allow_private=True)
-    with TestClient(create_app(settings)) as c:
-        r = c.post(
-            "/api/v1/webhooks",
-            headers=ADMIN,
-            json={"url": "http://127.0.0.1:9/hook", "event_types": ["*"]},
-        )
-        assert r.status_code == 201, r.text
-        yield c
 
 
 def _alarms(client: TestClient, n: int = 1) -> list[int]:
@@ -93,6 +78,7 @@ def test_undo_puts_back_open_and_acknowledged(hooked: TestClient, db_url: str) -
     with Session(engine) as s:
         msgs = list(s.scalars(select(OutboxMessage).order_by(OutboxMessage.id)))
     engine.dispose()
+    msgs = [m for m in msgs if m.event_type.startswith("alarm.")]  # incident.* go too
     # the last message of each alarm: alarm.updated, sent although one came just before
     last = {m.payload["data"]["alarm"]["id"]: m for m in msgs}
     assert {i: (m.event_type, m.payload["data"]["alarm"]["status"]) for i, m in last.items()} == {

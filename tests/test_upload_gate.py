@@ -28,10 +28,27 @@ def _open(base: str, head: str) -> socket.socket:
 
 
 def _answer(s: socket.socket, timeout: float) -> bytes:
-    """The bytes the server sends within `timeout` s (b"" when it says nothing)."""
+    """The bytes the server sends within `timeout` s (b"" when it says nothing): the head
+    and, when it declares a length, that much body (it may come in a later packet)."""
     if not select.select([s], [], [], timeout)[0]:
         return b""
-    return s.recv(65536)
+    got = s.recv(65536)
+    head, _, body = got.partition(b"\r\n\r\n")
+    want = next(
+        (
+            int(h.split(b":", 1)[1])
+            for h in head.split(b"\r\n")
+            if h.lower().startswith(b"content-length:")
+        ),
+        0,
+    )
+    while len(body) < want and select.select([s], [], [], timeout)[0]:
+        more = s.recv(65536)
+        if not more:
+            break
+        body += more
+        got += more
+    return got
 
 
 def _head(path: str, length: int | None, auth: str | None = None, **extra: str) -> str:

@@ -118,10 +118,18 @@ class UiConfig(Out):
 
     tile_layers: list[TileLayer] = Field(description="besides the offline hillshade")
     resolve_undo_s: float = Field(description="seconds in which a resolution can be undone")
+    time_zone: str | None = Field(
+        default=None,
+        description="IANA zone times are shown in (PITWATCH_SITE_TIMEZONE); null: the browser's",
+    )
 
 
 @router.get("/ui-config", response_model=UiConfig)
 def ui_config(request: Request, _: Reader) -> dict[str, Any]:
-    """What the dashboard needs to know: tile layers (besides the hillshade), the undo window."""
+    """What the dashboard needs: tile layers (besides the hillshade), the undo window, the zone."""
     settings = get_settings(request)
-    return {"tile_layers": settings.tile_layer_list(), "resolve_undo_s": settings.resolve_undo_s}
+    return {
+        "tile_layers": settings.tile_layer_list(),
+        "resolve_undo_s": settings.resolve_undo_s,
+        "time_zone": settings.site_timezone,
+    }

@@ -11,6 +11,7 @@ from pydantic import AfterValidator, AwareDatetime, Field
 from app.api.deps import get_settings
 from app.api.schemas import In, Out
 from app.errors import InvalidError
+from app.rules.kinds import DispositionName
 from app.services.camera_json import normal_float
 
 INSTANT_MIN = datetime(1970, 1, 1, tzinfo=UTC)
@@ -178,3 +179,22 @@ class Page:
 
 
 Paging = Annotated[Page, Depends()]
+
+
+class AckIn(In):
+    """An acknowledgement."""
+
+    note: str = Field(default="", max_length=4000)
+
+
+class ResolveIn(In):
+    """A resolution."""
+
+    disposition: DispositionName
+    note: str = Field(default="", max_length=4000)
+
+
+class UndoIn(In):
+    """An undo of a resolution."""
+
+    note: str = Field(default="", max_length=4000)

@@ -7,7 +7,13 @@ from typing import Any, Generic, TypeVar
 
 from pydantic import AliasChoices, BaseModel, ConfigDict, Field
 
-from app.rules.kinds import DetectionStatusName, RelationName
+from app.rules.kinds import (
+    AlarmKindName,
+    AlarmStatusName,
+    DetectionStatusName,
+    DispositionName,
+    RelationName,
+)
 
 T = TypeVar("T")
 
@@ -76,3 +82,44 @@ class DetectionOut(Out):
     track_id: int | None
     alarm_id: int | None
     zone_id: int | None
+
+
+class AlarmOut(Out):
+    """An alarm episode."""
+
+    id: int
+    kind: AlarmKindName
+    status: AlarmStatusName
+    mine_id: int | None
+    zone_id: int | None
+    camera_id: int
+    track_id: int
+    incident_id: int | None = Field(description="the incident the episode belongs to")
+    opened_at: datetime
+    last_seen_at: datetime
+    ended_at: datetime | None
+    end_reason: str | None = Field(
+        description="why the episode ended: an end reason of GET /vocabulary, or the kind "
+        "of the alarming relation that followed"
+    )
+    detection_count: int
+    latitude: float
+    longitude: float
+    uncertainty: Uncertainty | None
+    max_distance_outside_m: float | None
+    evidence_frame_id: str | None
+    acknowledged_by: str | None
+    acknowledged_at: datetime | None
+    resolved_by: str | None
+    resolved_at: datetime | None
+    disposition: DispositionName | None
+    note: str
+
+
+class AlarmAuditOut(Out):
+    """One step of an alarm's audit trail."""
+
+    at: datetime
+    actor: str
+    action: str
+    details: dict[str, Any]

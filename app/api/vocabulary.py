@@ -31,6 +31,7 @@ class Vocabulary(Out):
     end_reasons: list[Term] = Field(
         description="why an episode ended, besides the kind of the alarming relation that followed"
     )
+    incident_levels: list[Term] = Field(description="warning (near the boundary) or violation")
     event_types: list[str] = Field(description="live events (GET /events) and webhook events")
     webhook_events: list[str] = Field(description="what a webhook endpoint may subscribe to")
     live_events: list[str] = Field(description="what a live stream (GET /events) carries")

@@ -1,4 +1,4 @@
-"""Alarm episodes of equipment tracks."""
+"""Alarm episodes of equipment tracks, and the incidents they group into."""
 
 from __future__ import annotations
 
@@ -19,6 +19,45 @@ from sqlalchemy.orm import Mapped, mapped_column
 from app.db.base import Base, UTCDateTime, utcnow
 
 
+class Incident(Base):
+    """Alarm episodes of one machine or mine, handled once (app/rules/incidents.py)."""
+
+    __tablename__ = "incidents"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    family: Mapped[str] = mapped_column(String(24))
+    kind: Mapped[str] = mapped_column(String(24), index=True)  # the most serious kind seen
+    kinds: Mapped[list[str]] = mapped_column(JSON, default=list)
+    level: Mapped[str] = mapped_column(String(16), index=True)
+    status: Mapped[str] = mapped_column(String(16), default="open", index=True)
+    mine_id: Mapped[int | None] = mapped_column(
+        ForeignKey("mines.id", ondelete="SET NULL"), index=True
+    )
+    zone_id: Mapped[int | None] = mapped_column(
+        ForeignKey("restricted_zones.id", ondelete="SET NULL")
+    )
+    camera_ids: Mapped[list[int]] = mapped_column(JSON, default=list)
+    track_ids: Mapped[list[int]] = mapped_column(JSON, default=list)
+    opened_at: Mapped[datetime] = mapped_column(UTCDateTime(), index=True)
+    last_seen_at: Mapped[datetime] = mapped_column(UTCDateTime(), index=True)
+    ended_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
+    episode_count: Mapped[int] = mapped_column(Integer, default=0)
+    detection_count: Mapped[int] = mapped_column(Integer, default=0)
+    time_outside_s: Mapped[float] = mapped_column(Float, default=0.0)
+    max_distance_outside_m: Mapped[float | None] = mapped_column(Float)
+    alerted_level: Mapped[str | None] = mapped_column(String(16))
+    alerted_distance_m: Mapped[float | None] = mapped_column(Float)
+    latitude: Mapped[float] = mapped_column(Float)
+    longitude: Mapped[float] = mapped_column(Float)
+    acknowledged_by: Mapped[str | None] = mapped_column(String(160))
+    acknowledged_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
+    resolved_by: Mapped[str | None] = mapped_column(String(160))
+    resolved_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
+    disposition: Mapped[str | None] = mapped_column(String(16))
+    note: Mapped[str] = mapped_column(Text, default="")
+    updated_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow, onupdate=utcnow)
+
+
 class Alarm(Base):
     """One alarm episode of a (track, kind, mine or zone)."""
 
@@ -36,6 +75,9 @@ class Alarm(Base):
     )
     camera_id: Mapped[int] = mapped_column(ForeignKey("cameras.id", ondelete="CASCADE"), index=True)
     track_id: Mapped[int] = mapped_column(ForeignKey("tracks.id", ondelete="CASCADE"))
+    incident_id: Mapped[int | None] = mapped_column(
+        ForeignKey("incidents.id", ondelete="SET NULL"), index=True
+    )
     opened_at: Mapped[datetime] = mapped_column(UTCDateTime(), index=True)
     last_seen_at: Mapped[datetime] = mapped_column(UTCDateTime())
     ended_at: Mapped[datetime | None] = mapped_column(UTCDateTime())

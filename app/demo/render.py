@@ -176,7 +176,12 @@ def draw(
         cab = (int(round(x1 + width_px * 0.55)), int(round(y1 - height_px * 0.35)))
         cv2.rectangle(img, cab, (p2[0], p1[1]), tuple(int(c * 0.7) for c in m.colour), -1)
         cv2.rectangle(img, (p1[0], cab[1]), p2, (20, 20, 20), 1)
-        out.append(Drawn(m, (x1, y1 - height_px * 0.35, x2, y2), lon, lat))
+        # a detector reports the part in the picture (a box past the edge is refused);
+        # pixel centres are integers, so the picture's edges are at -0.5 and size - 0.5
+        w, h = v.spec.width - 0.5, v.spec.height - 0.5
+        box = (max(x1, -0.5), max(y1 - height_px * 0.35, -0.5), min(x2, w), min(y2, h))
+        if box[2] - box[0] >= 1 and box[3] - box[1] >= 1:
+            out.append(Drawn(m, box, lon, lat))
     return out
 
 

@@ -16,6 +16,7 @@ from app.config import Settings
 
 USERS = (("admin", "admin"), ("supervisor", "supervisor"))
 KEY_NAMES = ("demo-setup", "demo-simulator")
+DEMO_TIMEZONE = "Asia/Shanghai"  # the demo site's (Jiangxi-style) zone
 
 
 def credentials(demo_dir: Path) -> dict[str, str]:
@@ -70,6 +71,22 @@ def wait_up(base: str, server: threading.Thread, timeout_s: float = 30.0) -> Non
     raise RuntimeError(f"the server at {base} did not come up")
 
 
+def demo_settings(demo_dir: Path, url: str, host: str, port: int) -> Settings:
+    """The demo server's settings: the environment's, with the demo's own defaults."""
+    # the demo site is in Jiangxi: its times in China Standard Time unless the variable says
+    # otherwise (set empty: each browser's own zone)
+    return Settings(
+        site_timezone=os.environ.get("PITWATCH_SITE_TIMEZONE", DEMO_TIMEZONE),
+        data_dir=demo_dir,
+        database_url=url,
+        host=host,
+        port=port,
+        public_url=f"http://{host}:{port}",
+        # frames every few seconds from two cameras: keep ten minutes of them, not a day
+        frame_ttl_s=600,
+    )
+
+
 def run_demo(
     data_dir: Path,
     host: str = "127.0.0.1",
@@ -96,15 +113,7 @@ def run_demo(
     base = f"http://{host}:{port}"
     creds = credentials(demo_dir)
     admin_key, ingest_key = prepare_database(url, creds)
-    # frames every few seconds from two cameras: keep ten minutes of them, not a day
-    settings = Settings(
-        data_dir=demo_dir,
-        database_url=url,
-        host=host,
-        port=port,
-        public_url=base,
-        frame_ttl_s=600,
-    )
+    settings = demo_settings(demo_dir, url, host, port)
     server = uvicorn.Server(
         uvicorn.Config(create_app(settings), host=host, port=port, log_level="warning")
     )

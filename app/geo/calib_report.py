@@ -1,4 +1,8 @@
-"""PNG reports a person can read: intrinsics (per-view errors, coverage) and reference points."""
+"""PNG reports a person can read: intrinsics (per-view errors, coverage) and reference points.
+
+Their text is language-neutral (numbers, units and symbols: fx, k1, RMS, px, n used/all);
+the dashboard's catalogue explains the colours next to the link (blue: used, red: dropped
+or outlier, green: RMS)."""
 
 from __future__ import annotations
 
@@ -50,7 +54,7 @@ def _coverage_panel(img: np.ndarray, res: ZhangResult, x0: int, y0: int, width: 
         for u, v in p:
             cv2.circle(img, (x0 + int(u * s), y0 + int(v * s)), 2, c, -1, cv2.LINE_AA)
     cv2.rectangle(img, (x0, y0), (x0 + width, y0 + height), _INK, 1)
-    _text(img, f"coverage of {nx}x{ny} cells: {res.coverage:.0%}", (x0, y0 + height + 18))
+    _text(img, f"[{nx}x{ny}] {res.coverage:.0%}", (x0, y0 + height + 18))
 
 
 def _bars_panel(
@@ -76,7 +80,7 @@ def _bars_panel(
     y = y0 + height - int(rms / top * height)
     cv2.line(img, (x0, y), (x0 + width, y), _GREEN, 1, cv2.LINE_AA)
     _text(img, f"RMS {rms:.3f} px", (x0 + width - 110, y - 5), 0.4, _GREEN)
-    _text(img, "reprojection error per view (px); red: dropped", (x0, y0 - 8))
+    _text(img, "px", (x0, y0 - 8))
 
 
 def intrinsics_report(res: ZhangResult) -> bytes:
@@ -94,8 +98,7 @@ def intrinsics_report(res: ZhangResult) -> bytes:
     dist = " ".join(f"{d:+.4f}" for d in res.dist)
     _text(
         img,
-        f"distortion k1 k2 p1 p2 k3: {dist}   views used {len(res.views)}, "
-        f"rejected {len(res.rejected)}",
+        f"k1 k2 p1 p2 k3: {dist}   n {len(res.views)}/{len(res.views) + len(res.rejected)}",
         (20, 52),
     )
     _coverage_panel(img, res, 20, 80, 520)
@@ -124,8 +127,7 @@ def reference_points_report(
         _text(img, str(p.get("label") or p["index"]), (a[0] + 6, a[1] - 6), 0.4, color)
     _text(
         img,
-        f"reference points: residual (model - observed) x{scale:g}; RMS {rms_px:.2f} px; "
-        "red: outlier",
+        f"du, dv x{scale:g}   RMS {rms_px:.2f} px   n {len(points)}",
         (x0, 26),
         0.5,
     )

@@ -64,6 +64,13 @@ class EndReason(StrEnum):
     BACK_INSIDE = "back_inside"
 
 
+class Level(StrEnum):
+    """How serious an incident is: near_boundary alone is a warning, the rest violations."""
+
+    WARNING = "warning"
+    VIOLATION = "violation"
+
+
 class EventType(StrEnum):
     """Live events (GET /events) and webhook event types."""
 
@@ -71,6 +78,12 @@ class EventType(StrEnum):
     ALARM_UPDATED = "alarm.updated"
     ALARM_ACKNOWLEDGED = "alarm.acknowledged"
     ALARM_RESOLVED = "alarm.resolved"
+    INCIDENT_RAISED = "incident.raised"
+    INCIDENT_ESCALATED = "incident.escalated"
+    INCIDENT_UPDATED = "incident.updated"
+    INCIDENT_ENDED = "incident.ended"
+    INCIDENT_ACKNOWLEDGED = "incident.acknowledged"
+    INCIDENT_RESOLVED = "incident.resolved"
     DETECTION_LOCATED = "detection.located"
     CAMERA_FRAME = "camera.frame"
     CAMERA_OFFLINE = "camera.offline"
@@ -86,12 +99,29 @@ WEBHOOK_EVENTS: tuple[str, ...] = tuple(
         _E.ALARM_UPDATED,
         _E.ALARM_ACKNOWLEDGED,
         _E.ALARM_RESOLVED,
+        _E.INCIDENT_RAISED,
+        _E.INCIDENT_ESCALATED,
+        _E.INCIDENT_UPDATED,
+        _E.INCIDENT_ENDED,
+        _E.INCIDENT_ACKNOWLEDGED,
+        _E.INCIDENT_RESOLVED,
         _E.CAMERA_OFFLINE,
     )
 )
-# what a live stream (GET /events) carries (the workflow steps go as alarm.updated)
+# what a live stream (GET /events) carries (the workflow steps go as alarm.updated and
+# incident.updated; incident.raised and incident.escalated are what alert a supervisor)
 LIVE_EVENTS: tuple[str, ...] = tuple(
-    e.value for e in (_E.ALARM_RAISED, _E.ALARM_UPDATED, _E.DETECTION_LOCATED, _E.CAMERA_FRAME)
+    e.value
+    for e in (
+        _E.ALARM_RAISED,
+        _E.ALARM_UPDATED,
+        _E.INCIDENT_RAISED,
+        _E.INCIDENT_ESCALATED,
+        _E.INCIDENT_UPDATED,
+        _E.INCIDENT_ENDED,
+        _E.DETECTION_LOCATED,
+        _E.CAMERA_FRAME,
+    )
 )
 
 # Literal types for the API's schemas (spelled out for type checkers; tests/rules/test_kinds.py
@@ -113,8 +143,19 @@ AlarmKindName = Literal[
 ]
 AlarmStatusName = Literal["open", "acknowledged", "resolved"]
 DispositionName = Literal["confirmed", "false_positive"]
+LevelName = Literal["warning", "violation"]
 WebhookEventName = Literal[
-    "alarm.raised", "alarm.updated", "alarm.acknowledged", "alarm.resolved", "camera.offline"
+    "alarm.raised",
+    "alarm.updated",
+    "alarm.acknowledged",
+    "alarm.resolved",
+    "incident.raised",
+    "incident.escalated",
+    "incident.updated",
+    "incident.ended",
+    "incident.acknowledged",
+    "incident.resolved",
+    "camera.offline",
 ]
 
 LABELS: dict[str, str] = {
@@ -134,6 +175,8 @@ LABELS: dict[str, str] = {
     Disposition.FALSE_POSITIVE: "false positive",
     EndReason.UNSEEN: "not seen any more",
     EndReason.BACK_INSIDE: "back inside",
+    Level.WARNING: "warning",
+    Level.VIOLATION: "violation",
 }
 
 
@@ -149,6 +192,7 @@ def vocabulary() -> dict[str, Any]:
         "alarm_statuses": terms(AlarmStatus),
         "dispositions": terms(Disposition),
         "end_reasons": terms(EndReason),
+        "incident_levels": terms(Level),
         "event_types": [m.value for m in EventType],
         "webhook_events": list(WEBHOOK_EVENTS),
         "live_events": list(LIVE_EVENTS),

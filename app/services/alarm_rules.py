@@ -21,8 +21,10 @@ from app.db.alarm_models import Alarm
 from app.db.detection_models import Track
 from app.db.frame_models import Frame
 from app.db.models import Mine
+from app.rules import incidents as incident_rule
 from app.rules.episodes import Decision, Episode, Settings, TrackState, decide, fold, timed_out
 from app.rules.kinds import AlarmStatus
+from app.services import incidents
 from app.services.announce import Change, Snapshot, alarm_changed, snapshot
 from app.services.detections import DetRow, link_streak
 from app.services.frames import nearest_frame
@@ -30,10 +32,12 @@ from app.services.frames import nearest_frame
 
 @dataclass(frozen=True)
 class Rules:
-    """Global rule settings: the episode rule's, and how far back evidence frames are sought."""
+    """Global rule settings: the episode rule's, how far back evidence frames are sought, and
+    how episodes group into incidents."""
 
     episode: Settings = field(default_factory=Settings)
     evidence_window_s: float = 30.0
+    incident: incident_rule.Settings = field(default_factory=incident_rule.Settings)
 
 
 @dataclass
@@ -73,6 +77,7 @@ class RuleState:
                 self.episodes[a.track_id].append(a)
         self._mines: dict[int, Settings] = {}
         self.pending: list[_Pending] = []
+        self.incidents = incidents.Pending()
 
     def settings(self, mine_id: int | None) -> Settings:
         """The rule's settings for a detection of this mine (the mine's own win)."""
@@ -107,6 +112,7 @@ class RuleState:
                 p.details["detection_id"] = p.opening.id
             alarm_changed(self.session, p.alarm, p.change, details=p.details, taken=p.taken)
         self.pending.clear()
+        self.incidents.announce(self.session)
 
 
 TRACK_FIELDS = tuple(TrackState.__dataclass_fields__)
@@ -132,9 +138,10 @@ def _store(row: Any, values: Any, names: tuple[str, ...]) -> None:
 
 
 def end(session: Session, alarm: Alarm, at: datetime, reason: str) -> None:
-    """End an episode and announce it at once."""
+    """End an episode and announce it (and its incident's end, if it was the last) at once."""
     alarm.ended_at, alarm.end_reason = at, reason
     alarm_changed(session, alarm, Change.ENDED, details={"reason": reason})
+    incidents.ended(session, alarm)
 
 
 _SWEPT = {"at": -1e9}
@@ -172,16 +179,20 @@ def apply(st: RuleState, track: Track, det: DetRow) -> Alarm | None:
         a.ended_at, a.end_reason = e.at, e.reason
         st.keep(a, Change.ENDED, {"reason": e.reason})
     episodes[:] = [a for a in episodes if a.ended_at is None]
+    current: Alarm | None = None
     if d.update is not None:
-        a = by_id[d.update]
-        _store(a, fold(_episode(a), det), EPISODE_FIELDS)
-        st.keep(a, Change.UPDATED)
-        return a
-    if d.open is None:
-        return None
-    a = _open(st, track, det, d.open.streak_started_at)
-    episodes.append(a)
-    return a
+        current = by_id[d.update]
+        before = current.last_seen_at
+        _store(current, fold(_episode(current), det), EPISODE_FIELDS)
+        st.keep(current, Change.UPDATED)
+        incidents.seen(st.session, current, before, st.rules.incident, st.incidents)
+    elif d.open is not None:
+        current = _open(st, track, det, d.open.streak_started_at)
+        episodes.append(current)
+    # after the opening: an episode replaced by the next of its incident does not end it
+    for e in d.ends:
+        incidents.ended(st.session, by_id[e.episode_id], st.incidents)
+    return current
 
 
 def _open(st: RuleState, track: Track, det: DetRow, since: datetime) -> Alarm:
@@ -214,5 +225,6 @@ def _open(st: RuleState, track: Track, det: DetRow, since: datetime) -> Alarm:
     a.detection_count = linked
     _store(a, fold(_episode(a), det), EPISODE_FIELDS)
     details = {"kind": a.kind, "mine_id": a.mine_id, "zone_id": a.zone_id}
-    st.keep(a, Change.RAISED, details, opening=det)
+    incidents.join(session, a, st.rules.incident, st.incidents)  # announced after the alarm
+    st.keep(a, Change.RAISED, details, opening=det)  # which names its incident
     return a

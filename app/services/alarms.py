@@ -7,7 +7,7 @@ import csv
 import io
 from collections import defaultdict
 from dataclasses import dataclass
-from datetime import UTC, datetime, timedelta
+from datetime import UTC, datetime, timedelta, tzinfo
 from typing import Any
 
 from sqlalchemy import Select, select, update
@@ -98,7 +98,9 @@ def detail(session: Session, alarm_id: int) -> dict[str, Any]:
     }
 
 
-def acknowledge(session: Session, alarm_id: int, actor: str, note: str) -> Alarm:
+def acknowledge(
+    session: Session, alarm_id: int, actor: str, note: str, at: datetime | None = None
+) -> Alarm:
     """open → acknowledged."""
     a = get_alarm(session, alarm_id)
     if a.status != AlarmStatus.OPEN:
@@ -106,20 +108,27 @@ def acknowledge(session: Session, alarm_id: int, actor: str, note: str) -> Alarm
             f"alarm {alarm_id} is {a.status}; only an open alarm can be acknowledged"
         )
     a.status, a.acknowledged_by = AlarmStatus.ACKNOWLEDGED.value, actor
-    a.acknowledged_at = datetime.now(UTC)
+    a.acknowledged_at = at or datetime.now(UTC)
     if note:
         a.note = note
     alarm_changed(session, a, Change.ACKNOWLEDGED, actor, {"note": note})
     return a
 
 
-def resolve(session: Session, alarm_id: int, actor: str, disposition: str, note: str) -> Alarm:
+def resolve(
+    session: Session,
+    alarm_id: int,
+    actor: str,
+    disposition: str,
+    note: str,
+    at: datetime | None = None,
+) -> Alarm:
     """open or acknowledged → resolved, with a disposition."""
     a = get_alarm(session, alarm_id)
     if a.status == AlarmStatus.RESOLVED:
         raise ConflictError(f"alarm {alarm_id} is already resolved")
     a.status, a.resolved_by = AlarmStatus.RESOLVED.value, actor
-    a.resolved_at = datetime.now(UTC)
+    a.resolved_at = at or datetime.now(UTC)
     a.disposition = disposition
     if note:
         a.note = note
@@ -244,19 +253,24 @@ def export_geojson(session: Session, f: AlarmFilter) -> dict[str, Any]:
     }
 
 
-def stats_per_day(session: Session, days: int, now: datetime | None = None) -> dict[str, Any]:
-    """Alarms opened per mine per UTC day over the last `days` days (zeros included)."""
-    now = now or datetime.now(UTC)
+def stats_per_day(
+    session: Session, days: int, now: datetime | None = None, zone: tzinfo | None = None
+) -> dict[str, Any]:
+    """Alarms opened per mine per day (in `zone`, default UTC) over the last `days` days
+    (zeros included)."""
+    zone = zone or UTC
+    now = (now or datetime.now(UTC)).astimezone(zone)
     start = (now - timedelta(days=days - 1)).date()
-    since = datetime(start.year, start.month, start.day, tzinfo=UTC)
+    since = datetime(start.year, start.month, start.day, tzinfo=zone)
     counts: dict[int | None, dict[str, int]] = defaultdict(lambda: defaultdict(int))
     for mine_id, opened in session.execute(
-        select(Alarm.mine_id, Alarm.opened_at).where(Alarm.opened_at >= since)
+        select(Alarm.mine_id, Alarm.opened_at).where(Alarm.opened_at >= since.astimezone(UTC))
     ):
-        counts[mine_id][opened.date().isoformat()] += 1
+        counts[mine_id][opened.astimezone(zone).date().isoformat()] += 1
     day_list = [(start + timedelta(days=i)).isoformat() for i in range(days)]
     return {
         "days": day_list,
+        "time_zone": str(zone),
         "series": [
             {
                 "mine_id": mine_id,

@@ -9,6 +9,18 @@ message of every alarm transition, written in the caller's transaction.
 | acknowledged      | alarm.acknowledge  | alarm.updated | alarm.acknowledged           |
 | resolved          | alarm.resolve      | alarm.updated | alarm.resolved               |
 | resolution undone | alarm.resolve_undo | alarm.updated | alarm.updated (status back)  |
+
+and of every incident transition (app/rules/incidents.py):
+
+| change            | audit action          | live event         | webhook               |
+|-------------------|-----------------------|--------------------|-----------------------|
+| raised            | incident.raise        | incident.raised    | incident.raised       |
+| escalated         | incident.escalate     | incident.escalated | incident.escalated    |
+| updated (joined)  | (none)                | incident.updated   | incident.updated      |
+| ended             | incident.end          | incident.ended     | incident.ended        |
+| acknowledged      | incident.acknowledge  | incident.updated   | incident.acknowledged |
+| resolved          | incident.resolve      | incident.updated   | incident.resolved     |
+| resolution undone | incident.resolve_undo | incident.updated   | incident.updated      |
 """
 
 from __future__ import annotations
@@ -20,7 +32,8 @@ from typing import Any
 from sqlalchemy.orm import Session
 
 from app.db import audit
-from app.db.alarm_models import Alarm
+from app.db.alarm_models import Alarm, Incident
+from app.rules.incidents import needs_action
 from app.rules.kinds import EventType
 from app.services import events, outbox
 
@@ -103,4 +116,77 @@ def alarm_event(a: Alarm) -> dict[str, Any]:
         "ended_at": a.ended_at.isoformat() if a.ended_at else None,
         "disposition": a.disposition,
         "note": a.note,
+        "incident_id": a.incident_id,
+    }
+
+
+class IncidentChange(Enum):
+    """The transitions of an incident's life."""
+
+    RAISED = _Effects("incident.raise", EventType.INCIDENT_RAISED, EventType.INCIDENT_RAISED)
+    ESCALATED = _Effects(
+        "incident.escalate", EventType.INCIDENT_ESCALATED, EventType.INCIDENT_ESCALATED
+    )
+    UPDATED = _Effects(None, EventType.INCIDENT_UPDATED, EventType.INCIDENT_UPDATED)
+    ENDED = _Effects("incident.end", EventType.INCIDENT_ENDED, EventType.INCIDENT_ENDED)
+    ACKNOWLEDGED = _Effects(
+        "incident.acknowledge", EventType.INCIDENT_UPDATED, EventType.INCIDENT_ACKNOWLEDGED
+    )
+    RESOLVED = _Effects("incident.resolve", EventType.INCIDENT_UPDATED, EventType.INCIDENT_RESOLVED)
+    RESOLUTION_UNDONE = _Effects(
+        "incident.resolve_undo", EventType.INCIDENT_UPDATED, EventType.INCIDENT_UPDATED
+    )
+
+
+def incident_changed(
+    session: Session,
+    inc: Incident,
+    change: IncidentChange,
+    actor: str = SYSTEM,
+    details: dict[str, Any] | None = None,
+    taken: dict[str, Any] | None = None,
+) -> None:
+    """Record, publish and enqueue one change of an incident (the caller commits); `taken`:
+    the incident's event form as it stood at the change, when it is announced later."""
+    fx: _Effects = change.value
+    if fx.action is not None:
+        audit.record(session, actor, fx.action, "incident", inc.id, details or {})
+    data = taken or incident_event(inc)
+    events.publish(session, fx.live.value, data)
+    outbox.incident_message(session, fx.webhook.value, inc, data, details or {})
+
+
+def _iso(t: Any) -> str | None:
+    return t.isoformat() if t is not None else None
+
+
+def incident_event(inc: Incident) -> dict[str, Any]:
+    """An incident as live events, webhooks and the API give it."""
+    return {
+        "id": inc.id,
+        "status": inc.status,
+        "level": inc.level,
+        "needs_action": needs_action(inc.status, inc.level),
+        "kind": inc.kind,
+        "kinds": list(inc.kinds or []),
+        "mine_id": inc.mine_id,
+        "zone_id": inc.zone_id,
+        "camera_ids": list(inc.camera_ids or []),
+        "track_ids": list(inc.track_ids or []),
+        "opened_at": inc.opened_at.isoformat(),
+        "last_seen_at": inc.last_seen_at.isoformat(),
+        "ended_at": _iso(inc.ended_at),
+        "ongoing": inc.ended_at is None,
+        "episode_count": inc.episode_count,
+        "detection_count": inc.detection_count,
+        "time_outside_s": round(inc.time_outside_s or 0.0, 3),
+        "max_distance_outside_m": inc.max_distance_outside_m,
+        "latitude": inc.latitude,
+        "longitude": inc.longitude,
+        "acknowledged_by": inc.acknowledged_by,
+        "acknowledged_at": _iso(inc.acknowledged_at),
+        "resolved_by": inc.resolved_by,
+        "resolved_at": _iso(inc.resolved_at),
+        "disposition": inc.disposition,
+        "note": inc.note or "",
     }

@@ -18,6 +18,7 @@ from app.db.frame_models import Frame
 from app.errors import ConflictError, InvalidError
 from app.geo.georef import Located, locate
 from app.rules.episodes import Settings as EpisodeSettings
+from app.rules.incidents import Settings as IncidentSettings
 from app.rules.kinds import DetectionStatus, EventType, Relation
 from app.rules.relations import Verdict, classify
 from app.services import events, idempotency
@@ -43,7 +44,11 @@ class IngestConfig:
         """The rule, tracking and validation settings of an app."""
         episode = EpisodeSettings(s.alarm_inertia, s.alarm_min_dwell_s, s.episode_timeout_s)
         return cls(
-            Rules(episode, s.evidence_window_s),
+            Rules(
+                episode,
+                s.evidence_window_s,
+                IncidentSettings(s.incident_gap_s, s.incident_escalate_m),
+            ),
             Gates(s.track_gate_m, s.track_gate_s),
             s.mining_class_set(),
             s.max_future_s,

@@ -10,7 +10,7 @@ from typing import Any
 from sqlalchemy import event, select
 from sqlalchemy.orm import Session
 
-from app.db.alarm_models import Alarm
+from app.db.alarm_models import Alarm, Incident
 from app.db.models import Camera, Mine
 from app.db.webhook_models import OutboxMessage, WebhookEndpoint
 from app.rules.kinds import EventType
@@ -99,6 +99,7 @@ def alarm_payload(session: Session, a: Alarm, public_url: str) -> dict[str, Any]
             "note": a.note,
             "track_id": a.track_id,
             "zone_id": a.zone_id,
+            "incident_id": a.incident_id,
             "url": f"{base}/api/v1/alarms/{a.id}",
             "evidence_url": f"{base}/api/v1/alarms/{a.id}/evidence.jpg"
             if a.evidence_frame_id
@@ -125,6 +126,26 @@ def alarm_event(
     a.last_webhook_at = now
     body = payload if payload is not None else alarm_payload(session, a, PUBLIC["url"])
     enqueue(session, event_type, body, a.mine_id)
+
+
+def incident_message(
+    session: Session,
+    event_type: str,
+    inc: Incident,
+    data: dict[str, Any],
+    details: dict[str, Any],
+) -> None:
+    """Enqueue an incident message: the incident as it stood, its mine and cameras, links."""
+    mine = session.get(Mine, inc.mine_id) if inc.mine_id else None
+    base = PUBLIC["url"].rstrip("/")
+    cams = [session.get(Camera, c) for c in data.get("camera_ids", [])]
+    body = {
+        "incident": {**data, "url": f"{base}/api/v1/incidents/{inc.id}"},
+        "mine": {"id": mine.id, "name": mine.name, "licence_no": mine.licence_no} if mine else None,
+        "cameras": [{"id": c.id, "name": c.name} for c in cams if c is not None],
+        "cause": {k: v for k, v in details.items() if k in ("alarm_id", "kind", "reason")},
+    }
+    enqueue(session, event_type, body, inc.mine_id)
 
 
 def camera_offline(session: Session, now: datetime, offline_s: float) -> int:

@@ -2,24 +2,28 @@
 // reference-point tool (pixel in the picture + point on the map, repeated, then a fit).
 import { api, describe } from "./api.js";
 import { el, when } from "./dom.js";
+import { has, t } from "./i18n.js";
 import { datumLabel, reload as reloadSites } from "./sites.js";
-import { terms } from "./vocab.js";
+import { label, terms } from "./vocab.js";
+
+const role = (r) => (has(`role.${r}`) ? t(`role.${r}`) : r);
+const msgStatus = (s) => (s && has(`admin.msg.${s}`) ? t(`admin.msg.${s}`) : s ?? "");
 
 const pairs = [];
 let pending = null; // a picked pixel waiting for its map point
 
 async function refreshLists() {
   const users = (await api("/users")).items;
-  document.getElementById("user-list").replaceChildren(...users.map((u) => el("li", {}, `${u.username} (${u.role})`)));
+  document.getElementById("user-list").replaceChildren(...users.map((u) => el("li", {}, t("admin.user_item", { name: u.username, role: role(u.role) }))));
   const keys = (await api("/api-keys")).items;
   document.getElementById("key-list").replaceChildren(...keys.map((k) => el("li", {},
-    `${k.name} ${k.prefix}… [${k.scopes.join(",")}]${k.revoked_at ? " revoked" : ""} `,
-    k.revoked_at ? "" : el("button", { type: "button", onclick: (ev) => perform(ev.target.closest("form"), () => api(`/api-keys/${k.id}`, { method: "DELETE" })) }, "Revoke"))));
+    `${k.name} ${k.prefix}… [${k.scopes.join(",")}]${k.revoked_at ? ` ${t("admin.revoked")}` : ""} `,
+    k.revoked_at ? "" : el("button", { type: "button", onclick: (ev) => perform(ev.target.closest("form"), () => api(`/api-keys/${k.id}`, { method: "DELETE" })) }, t("admin.revoke")))));
   const hooks = (await api("/webhooks")).items;
   document.getElementById("hook-list").replaceChildren(...hooks.map((h) => el("li", { "data-hook": h.id },
-    `${h.url} [${h.event_types.join(",")}] ${h.enabled ? "" : "disabled: " + (h.disabled_reason ?? "")} `,
-    el("button", { type: "button", onclick: (ev) => perform(ev.target.closest("form"), () => deliveries(h.id)) }, "Deliveries"),
-    el("button", { type: "button", onclick: (ev) => perform(ev.target.closest("form"), () => api(`/webhooks/${h.id}/test`, { method: "POST" })) }, "Test"))));
+    `${h.url} [${h.event_types.join(",")}] ${h.enabled ? "" : t("admin.hook_disabled", { reason: h.disabled_reason ?? "" })} `,
+    el("button", { type: "button", onclick: (ev) => perform(ev.target.closest("form"), () => deliveries(h.id)) }, t("admin.deliveries")),
+    el("button", { type: "button", onclick: (ev) => perform(ev.target.closest("form"), () => api(`/webhooks/${h.id}/test`, { method: "POST" })) }, t("admin.test")))));
 }
 
 async function deliveries(id) {
@@ -28,9 +32,9 @@ async function deliveries(id) {
   document.getElementById("hook-deliveries").replaceChildren(...items.map((a) => {
     const m = msgs.get(a.message_id);
     const resend = m && m.status !== "pending"
-      ? el("button", { type: "button", onclick: () => perform(document.getElementById("hook-form"), async () => { await api(`/webhooks/${id}/messages/${m.id}/resend`, { method: "POST" }); await deliveries(id); }) }, "Resend")
+      ? el("button", { type: "button", onclick: () => perform(document.getElementById("hook-form"), async () => { await api(`/webhooks/${id}/messages/${m.id}/resend`, { method: "POST" }); await deliveries(id); }) }, t("admin.resend"))
       : "";
-    return el("li", {}, `${when(a.at)} ${m?.event_type ?? ""} → ${a.status_code ?? a.error} (${Math.round(a.duration_ms)} ms) ${m?.status ?? ""} `, resend);
+    return el("li", {}, `${when(a.at)} ${m?.event_type ? label(m.event_type) : ""} → ${a.status_code ?? a.error} (${Math.round(a.duration_ms)} ms) ${msgStatus(m?.status)} `, resend);
   }));
 }
 
@@ -45,7 +49,7 @@ function clearErrors() {
 
 function showError(card, message) {
   card.querySelector(".error")?.remove();
-  card.append(el("p", { class: "error", role: "alert" }, message));
+  card.append(el("p", { class: "error", role: "alert" }, `${t("common.error_prefix")} ${message}`));
 }
 
 // run an action of a card (a submit or a button): on success every card's stale error
@@ -53,8 +57,8 @@ function showError(card, message) {
 async function perform(card, action) {
   try {
     await action();
+    clearErrors(); // before the lists change: what they show next is never beside a stale refusal
     await refreshLists();
-    clearErrors();
   } catch (e) {
     showError(card, e.message);
   }
@@ -71,8 +75,8 @@ function form(id, handler) {
 
 export function pickPixel(state, cameraId, ptz, u, v) {
   pending = { cameraId, ptz, u, v };
-  document.getElementById("rp-camera").textContent = state.cameras.get(cameraId)?.name ?? cameraId;
-  document.getElementById("rp-result").textContent = `pixel (${u.toFixed(0)}, ${v.toFixed(0)}) picked: now click the map`;
+  document.getElementById("rp-camera").textContent = t("admin.rp_camera", { name: state.cameras.get(cameraId)?.name ?? cameraId });
+  document.getElementById("rp-result").textContent = t("admin.rp_picked", { u: u.toFixed(0), v: v.toFixed(0) });
 }
 
 export function pickMap(lat, lon) {
@@ -86,15 +90,15 @@ export function pickMap(lat, lon) {
 
 export function initAdmin() {
   const types = document.querySelector("#hook-form input[name=types]");
-  types.title = `event types, comma-separated: * or ${terms("webhook_events").map((t) => t.value).join(", ")}`;
+  types.title = t("admin.types_title", { types: terms("webhook_events").map((e) => e.value).join(", ") });
   form("user-form", async (f) => api("/users", { method: "POST", body: { username: f.get("username"), role: f.get("role"), password: f.get("password") } }));
   form("key-form", async (f) => {
     const k = await api("/api-keys", { method: "POST", body: { name: f.get("name"), scopes: f.get("scopes").split(",").map((s) => s.trim()) } });
-    document.getElementById("key-secret").textContent = `${k.key} (shown once: copy it now)`;
+    document.getElementById("key-secret").textContent = t("admin.key_secret", { key: k.key });
   });
   form("hook-form", async (f) => {
     const h = await api("/webhooks", { method: "POST", body: { url: f.get("url"), event_types: f.get("types").split(",").map((s) => s.trim()) } });
-    document.getElementById("hook-secret").textContent = `${h.secret} (shown once)`;
+    document.getElementById("hook-secret").textContent = t("admin.hook_secret", { secret: h.secret });
   });
   form("import-form", async (f) => {
     const body = new FormData();
@@ -106,22 +110,22 @@ export function initAdmin() {
     if (!r.ok) throw new Error(describe(j.detail));
     const how = j.items[0]?.datum_transformation;
     document.getElementById("import-result").textContent =
-      `imported: ${j.created.length} created, ${j.updated.length} updated` +
+      t("admin.imported", { created: j.created.length, updated: j.updated.length }) +
       (how ? ` · ${datumLabel(how)}` : "");
     await reloadSites(); // the imported mines on the map and in the mine list
   });
   document.getElementById("rp-clear").onclick = () => { pairs.length = 0; document.getElementById("rp-list").replaceChildren(); };
   document.getElementById("rp-fit").onclick = async () => {
     const out = document.getElementById("rp-result");
-    if (!pairs.length) { out.textContent = "no pairs yet"; return; }
+    if (!pairs.length) { out.textContent = t("admin.rp_none"); return; }
     const cam = pairs[0].cameraId;
     const points = pairs.map((p) => ({ ...p.ptz, u: p.u, v: p.v, latitude: p.latitude, longitude: p.longitude }));
     try {
       const r = await api(`/cameras/${cam}/calibrations/reference-points`, { method: "POST", body: { points, fit: ["azimuth_offset", "tilt_offset", "roll"] } });
-      const res = r.fit.points.map((p) => `${p.index}: ${p.residual_px.norm.toFixed(1)} px${p.outlier ? " (outlier)" : ""}`).join("; ");
-      out.textContent = `version ${r.calibration.version}: RMS ${r.fit.rms_px.toFixed(2)} px; ${res}`;
+      const res = r.fit.points.map((p) => `${p.index}: ${p.residual_px.norm.toFixed(1)} px${p.outlier ? ` ${t("admin.rp_outlier")}` : ""}`).join("; ");
+      out.textContent = t("admin.rp_fitted", { version: r.calibration.version, rms: r.fit.rms_px.toFixed(2), points: res });
     } catch (e) {
-      out.textContent = `refused: ${e.message}`;
+      out.textContent = t("admin.refused", { reason: e.message });
     }
   };
   return refreshLists();

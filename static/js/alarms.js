@@ -1,8 +1,10 @@
 // The alarm list: server-side filters (status, kind, mine, camera, time), paging, live
 // updates over /events, acknowledge and resolve with a note, and undo a resolution made here.
 import { api } from "./api.js";
-import { el, when } from "./dom.js";
+import { el, when, replaceRow } from "./dom.js";
+import { t } from "./i18n.js";
 import { showAlarm } from "./map.js";
+import { labelCells } from "./phone.js";
 import { offerUndo, undoButton, undoWindow } from "./undo.js";
 import { capitalised, label, terms } from "./vocab.js";
 
@@ -19,10 +21,10 @@ function row(a, fresh) {
   const undo = a.status === "resolved" ? undoButton(a.id, undone) : null;
   if (undo) actions.append(undo);
   if (a.status !== "resolved") {
-    actions.append(el("input", { class: "note", placeholder: "note", maxlength: 2000, "aria-label": `note for alarm ${a.id}` }));
+    actions.append(el("input", { class: "note", placeholder: t("alarms.note"), maxlength: 2000, "aria-label": t("alarms.note_for", { id: a.id }) }));
   }
   if (a.status === "open") {
-    actions.append(el("button", { class: "ack", onclick: () => act(a.id, "acknowledge") }, "Acknowledge"));
+    actions.append(el("button", { class: "ack", onclick: () => act(a.id, "acknowledge") }, t("alarms.acknowledge")));
   }
   if (a.status !== "resolved") {
     // one button per disposition the server knows (confirmed, false positive, …)
@@ -31,12 +33,14 @@ function row(a, fresh) {
         capitalised(d.value)));
     }
   }
-  const out = a.max_distance_outside_m == null ? "" : `${Math.round(a.max_distance_outside_m)} m`;
-  return el("tr", { "data-alarm": a.id, class: fresh ? "new" : "" },
+  const out = a.max_distance_outside_m == null ? "" : t("alarms.metres", { n: Math.round(a.max_distance_outside_m) });
+  const tr = el("tr", { "data-alarm": a.id, class: fresh ? "new" : "" },
     el("td", {}, el("a", { class: "open-detail", onclick: () => state.openDetail(a.id) }, a.id)), el("td", { "data-kind": a.kind }, label(a.kind)),
     el("td", { class: `st-${a.status}`, "data-status": a.status }, label(a.status)),
     el("td", {}, mine), el("td", {}, cam), el("td", {}, when(a.opened_at)),
     el("td", {}, when(a.last_seen_at)), el("td", {}, out), actions);
+  labelCells(tr, document.getElementById("alarm-table")); // a card's cells say what they are
+  return tr;
 }
 
 // what was decided: a resolved alarm's disposition, and the note of a handled one
@@ -51,6 +55,7 @@ function outcome(a) {
 
 async function act(id, what, disposition) {
   const note = document.querySelector(`tr[data-alarm="${id}"] .note`)?.value ?? "";
+  document.querySelector(`tr[data-alarm="${id}"] .actions .error`)?.remove(); // the last try's
   const body = what === "resolve" ? { disposition, note } : { note };
   try {
     const a = await api(`/alarms/${id}/${what}`, { method: "POST", body });
@@ -58,7 +63,9 @@ async function act(id, what, disposition) {
     upsert(a, false);
     showAlarm(a);
   } catch (e) {
-    document.querySelector(`tr[data-alarm="${id}"] .actions`)?.append(el("span", { class: "error" }, ` ${e.message}`));
+    // the whole reason, on lines of its own (a refusal while the server is away says so)
+    document.querySelector(`tr[data-alarm="${id}"] .actions`)?.append(
+      el("p", { class: `error${e.offline ? " offline" : ""}`, role: "alert" }, e.message));
   }
 }
 
@@ -84,7 +91,7 @@ function matches(a) {
 
 function showCount() {
   const n = [...rows.values()].filter(({ tr }) => !tr.hidden).length;
-  document.getElementById("alarm-count").textContent = `${n} shown${next ? ", more below" : ""}`;
+  document.getElementById("alarm-count").textContent = t(next ? "alarms.count_more" : "alarms.count", { n });
 }
 
 export function upsert(a, fresh) {
@@ -93,15 +100,8 @@ export function upsert(a, fresh) {
   const merged = { ...(old?.data ?? {}), ...a };
   const tr = row(merged, fresh);
   tr.hidden = !matches(merged);
-  if (old) {
-    // a note being typed survives the re-render (live updates arrive while one types)
-    const typing = old.tr.querySelector(".note");
-    const keep = tr.querySelector(".note");
-    const focused = typing && document.activeElement === typing;
-    if (typing && keep) keep.value = typing.value;
-    old.tr.replaceWith(tr);
-    if (focused && keep) keep.focus();
-  } else tbody.prepend(tr);
+  if (old) replaceRow(old.tr, tr);
+  else tbody.prepend(tr);
   rows.set(a.id, { tr, data: merged });
   showCount();
 }
@@ -138,15 +138,15 @@ async function reload() {
 function choices(id, pairs) {
   const select = document.getElementById(id);
   const was = select.value;
-  select.replaceChildren(el("option", { value: "" }, "any"), ...pairs.map(([value, text]) => el("option", { value }, text)));
+  select.replaceChildren(el("option", { value: "" }, t("alarms.any")), ...pairs.map(([value, text]) => el("option", { value }, text)));
   if (pairs.some(([value]) => String(value) === was)) select.value = was;
 }
 
 export async function loadAlarms(s) {
   state = s;
   undoWindow(); // fetched now, so that an undo is offered as soon as a resolution answers
-  choices("f-status", terms("alarm_statuses").map((t) => [t.value, t.label]));
-  choices("f-kind", terms("alarm_kinds").map((t) => [t.value, t.label]));
+  choices("f-status", terms("alarm_statuses").map((x) => [x.value, x.label]));
+  choices("f-kind", terms("alarm_kinds").map((x) => [x.value, x.label]));
   choices("f-mine", [...s.mines.values()].map((m) => [m.id, m.name]));
   choices("f-camera", [...s.cameras.values()].map((c) => [c.id, c.name]));
   for (const id of ["f-status", "f-kind", "f-mine", "f-camera", "f-since", "f-until"]) {
@@ -154,14 +154,4 @@ export async function loadAlarms(s) {
   }
   document.getElementById("alarm-more").onclick = page;
   await reload();
-}
-
-export function beep() {
-  if (!document.getElementById("f-sound").checked) return;
-  const ctx = new AudioContext();
-  const o = ctx.createOscillator();
-  o.connect(ctx.destination);
-  o.frequency.value = 880;
-  o.start();
-  o.stop(ctx.currentTime + 0.25);
 }

@@ -1,10 +1,13 @@
 // Alarms per day per mine, last 30 days: stacked bars on a canvas; the legend is DOM text.
 import { api } from "./api.js";
 import { el } from "./dom.js";
+import { t } from "./i18n.js";
 import { colour, seriesColours } from "./palette.js";
 
 export async function drawChart(state) {
   const st = await api("/stats/alarms?days=30");
+  // the days are the server's (the site's zone, else UTC): say which
+  document.getElementById("chart-title").textContent = st.time_zone ? t("charts.title_zone", { zone: st.time_zone }) : t("charts.title");
   const palette = seriesColours();
   const series = (k) => palette[k % palette.length];
   const c = document.getElementById("chart");
@@ -33,7 +36,7 @@ export async function drawChart(state) {
   });
   const legend = document.getElementById("chart-legend");
   legend.replaceChildren(...st.series.map((s, k) => {
-    const name = s.mine_id == null ? "no mine" : state.mines.get(s.mine_id)?.name ?? `#${s.mine_id}`;
+    const name = s.mine_id == null ? t("charts.no_mine") : state.mines.get(s.mine_id)?.name ?? `#${s.mine_id}`;
     return el("li", { "data-series": s.mine_id ?? "none" },
       el("span", { class: "sw", style: `background:${series(k)}` }), `${name}: ${s.total}`);
   }));

@@ -3,6 +3,7 @@
 // Every part of a MultiPolygon is editable at once; holes are kept as they are.
 import * as L from "/static/vendor/leaflet/leaflet-src.esm.js";
 import { el } from "./dom.js";
+import { t } from "./i18n.js";
 import { getMap, editLayer } from "./map.js";
 import { colour } from "./palette.js";
 
@@ -15,14 +16,14 @@ const handle = (cls) => L.divIcon({ className: "", html: `<div class="${cls}"></
 function drawPart(layer, ring, closed) {
   if (ring.length >= 2) L.polygon(ring, { color: colour("editing"), weight: 2, dashArray: "4 4", fillOpacity: 0.1 }).addTo(layer);
   ring.forEach((ll, i) => {
-    const m = L.marker(ll, { draggable: true, icon: handle("vertex"), title: `vertex ${i + 1}` }).addTo(layer);
+    const m = L.marker(ll, { draggable: true, icon: handle("vertex"), title: t("editor.vertex", { n: i + 1 }) }).addTo(layer);
     m.on("drag", (e) => { ring[i] = e.target.getLatLng(); });
     m.on("dragend", redraw);
     m.on("contextmenu", () => { if (ring.length > 3) { ring.splice(i, 1); redraw(); } });
     if (closed || i + 1 < ring.length) {
       const nx = ring[(i + 1) % ring.length];
       const mid = L.latLng((ll.lat + nx.lat) / 2, (ll.lng + nx.lng) / 2);
-      L.marker(mid, { icon: handle("midpoint"), title: "add a vertex here" }).addTo(layer)
+      L.marker(mid, { icon: handle("midpoint"), title: t("editor.add_here") }).addTo(layer)
         .on("click", () => { ring.splice(i + 1, 0, mid); redraw(); });
     }
   });
@@ -33,7 +34,7 @@ function redraw() {
   layer.clearLayers();
   for (const p of session.parts) drawPart(layer, p.ring, p.ring.length >= 3);
   const n = session.parts.reduce((k, p) => k + p.ring.length, 0);
-  session.count.textContent = `${n} vertices${session.parts.length > 1 ? ` in ${session.parts.length} parts` : ""}`;
+  session.count.textContent = t("editor.count", { n }) + (session.parts.length > 1 ? t("editor.parts", { n: session.parts.length }) : "");
 }
 
 function finish() {
@@ -61,7 +62,7 @@ export function editPolygon(title, geometry = null) {
   let parts = [];
   if (geometry?.type === "Polygon") parts = [geometry.coordinates];
   else if (geometry?.type === "MultiPolygon") parts = geometry.coordinates;
-  else if (geometry) return Promise.reject(new Error(`a ${geometry.type} cannot be edited on the map`));
+  else if (geometry) return Promise.reject(new Error(t("editor.not_editable", { type: geometry.type })));
   parts = parts.map((rings) => ({ ring: toLatLngs(rings[0]), holes: rings.slice(1) }));
   const drawing = !geometry;
   if (drawing) parts = [{ ring: [], holes: [] }];
@@ -69,16 +70,16 @@ export function editPolygon(title, geometry = null) {
     const count = el("span", { class: "muted" });
     const msg = el("span", { class: "error" });
     const save = () => {
-      if (session.parts.some((p) => p.ring.length < 3)) { msg.textContent = "a polygon needs at least 3 vertices"; return; }
+      if (session.parts.some((p) => p.ring.length < 3)) { msg.textContent = t("editor.min3"); return; }
       const g = toGeometry(session.parts);
       finish();
       resolve(g);
     };
     const bar = el("div", { id: "edit-bar" },
       el("strong", {}, title), " ",
-      el("span", { class: "muted" }, drawing ? "click the map to place vertices" : "drag vertices, click ◦ to add, right-click to remove"), " ",
-      count, " ", el("button", { type: "button", id: "edit-save", onclick: save }, "Save"),
-      el("button", { type: "button", id: "edit-cancel", onclick: () => { finish(); resolve(null); } }, "Cancel"), msg);
+      el("span", { class: "muted" }, drawing ? t("editor.draw_help") : t("editor.edit_help")), " ",
+      count, " ", el("button", { type: "button", id: "edit-save", onclick: save }, t("editor.save")),
+      el("button", { type: "button", id: "edit-cancel", onclick: () => { finish(); resolve(null); } }, t("editor.cancel")), msg);
     document.getElementById("tab-map").append(bar);
     const onMapClick = (e) => { if (drawing) { session.parts[0].ring.push(e.latlng); redraw(); } };
     session = { parts, bar, count, onMapClick };

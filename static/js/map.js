@@ -6,10 +6,11 @@
 import * as L from "/static/vendor/leaflet/leaflet-src.esm.js";
 import { markerClusterGroup } from "/static/vendor/leaflet.markercluster/markercluster.js";
 import { api } from "./api.js";
-import { el } from "./dom.js";
+import { el, when, whenShort } from "./dom.js";
 import { ellipse, wedge } from "./geo.js";
+import { t } from "./i18n.js";
 import { colour, hasRelationColour, relationColour } from "./palette.js";
-import { label, terms } from "./vocab.js";
+import { className, label, terms } from "./vocab.js";
 
 let map;
 let state; // the app's shared state: show(tab), openDetail(id), cameras, mines
@@ -22,8 +23,9 @@ const cameraMarks = new Map(); // camera id -> { marker, camera, lastFrameAt (ms
 // a camera's health by the age of its newest frame: online under 2 min, stale under 10 min,
 // offline after that or with no frame at all
 const HEALTH = [["online", 2 * 60000], ["stale", 10 * 60000]];
-const HEALTH_LABEL = { online: "online", stale: "stale", offline: "offline" };
-const HEALTH_EVERY_MS = 15000; // ages are re-judged this often (frames also update them live)
+const HEALTH_STATES = ["online", "stale", "offline"];
+const healthLabel = (h) => t(`map.health.${h}`);
+const HEALTH_EVERY_MS = 1000; // ages are re-judged (and the shown age ticks) this often; frames update them live too
 
 function mineStyle(m, openMines) {
   if (openMines.has(m.id)) return { color: colour("mine-alarm"), weight: 3, fillOpacity: 0.25 };
@@ -35,14 +37,14 @@ function mineStyle(m, openMines) {
 // to the camera health colours; folded away on a phone-sized screen, a tap opens it
 function legend() {
   const box = el("details", { class: "map-legend", id: "map-legend" },
-    el("summary", {}, "Legend"), el("strong", {}, "Detections"));
+    el("summary", {}, t("map.legend")), el("strong", {}, t("map.detections")));
   box.open = !matchMedia("(max-width: 700px)").matches;
-  for (const t of terms("relations").filter((r) => hasRelationColour(r.value))) {
-    box.append(el("div", { "data-relation": t.value },
-      el("span", { class: "sw", style: `background:${relationColour(t.value)}` }), t.label));
+  for (const r of terms("relations").filter((x) => hasRelationColour(x.value))) {
+    box.append(el("div", { "data-relation": r.value },
+      el("span", { class: "sw", style: `background:${relationColour(r.value)}` }), r.label));
   }
-  box.append(el("strong", {}, "Cameras"));
-  for (const h of Object.keys(HEALTH_LABEL)) {
+  box.append(el("strong", {}, t("map.cameras")));
+  for (const h of HEALTH_STATES) {
     box.append(el("div", { "data-health": h },
       el("span", { class: "sw cam", style: `background:${colour(`cam-${h}`)}` }), healthText(h)));
   }
@@ -52,7 +54,7 @@ function legend() {
 }
 
 function healthText(h) {
-  return { online: "online (frame < 2 min)", stale: "stale (frame < 10 min)", offline: "offline / no frame" }[h];
+  return t(`map.health_key.${h}`);
 }
 
 export async function initMap(appState) {
@@ -61,17 +63,18 @@ export async function initMap(appState) {
   map = L.map("map", { preferCanvas: false, maxZoom: 19 }).setView([0, 0], 2);
   const base = {};
   const dems = (await api("/dems")).items;
+  let offline = null; // the first DEM's hillshade
   for (const d of dems) {
     const [w, s, e, n] = d.bounds_wgs84;
-    base[`Hillshade: ${d.name}`] = L.imageOverlay(`/api/v1/dems/${d.id}/hillshade.png`, [[s, w], [n, e]]);
+    base[t("map.hillshade", { name: d.name })] = L.imageOverlay(`/api/v1/dems/${d.id}/hillshade.png`, [[s, w], [n, e]]);
+    offline ??= base[t("map.hillshade", { name: d.name })];
   }
   const cfg = await api("/auth/ui-config");
-  for (const t of cfg.tile_layers) {
-    base[t.name] = L.tileLayer(t.url, { maxZoom: 19, attribution: t.attribution });
+  for (const tl of cfg.tile_layers) {
+    base[tl.name] = L.tileLayer(tl.url, { maxZoom: 19, attribution: tl.attribution });
   }
   // the offline hillshade is the default; tile layers (they need the internet) only on request
-  const offline = Object.entries(base).find(([name]) => name.startsWith("Hillshade"));
-  if (offline) offline[1].addTo(map);
+  if (offline) offline.addTo(map);
   // mine labels above the shapes but under the markers, so they never hide an alarm
   map.createPane("mine-labels").style.zIndex = 450;
   for (const k of ["mines", "zones", "footprints", "cameras", "detections", "picked", "edit"]) {
@@ -88,13 +91,11 @@ export async function initMap(appState) {
     iconCreateFunction: (cluster) => {
       const n = cluster.getChildCount();
       return L.divIcon({ className: "alarm-cluster", iconSize: [34, 34],
-        html: el("div", { "data-count": n, title: `${n} open alarms` }, el("span", {}, n)) });
+        html: el("div", { "data-count": n, title: t("map.cluster", { n }) }, el("span", {}, n)) });
     },
   }).addTo(map);
-  L.control.layers(base, {
-    "Licensed areas": layers.mines, "Restricted zones": layers.zones, "Cameras": layers.cameras,
-    "Camera footprints": layers.footprints, "Detections, last hour": layers.detections, "Open alarms": layers.alarms,
-  }).addTo(map);
+  L.control.layers(base, Object.fromEntries(["mines", "zones", "cameras", "footprints", "detections", "alarms"]
+    .map((k) => [t(`map.layer.${k}`), layers[k]]))).addTo(map);
   legend().addTo(map);
   map.on("zoomend", declutter);
   L.control.scale({ metric: true, imperial: false, position: "bottomright", maxWidth: 160 }).addTo(map);
@@ -130,7 +131,7 @@ export async function refreshMap() {
     });
     g.addTo(layers.mines);
     mineShapes.set(m.id, { layer: g, mine: m });
-    const state_ = openMines.has(m.id) ? "open alarm" : m.licence_valid_today ? "" : "licence expired";
+    const state_ = openMines.has(m.id) ? t("map.open_alarm") : m.licence_valid_today ? "" : t("map.licence_expired");
     list.append(el("li", { "data-mine": m.id, onclick: () => map.fitBounds(g.getBounds().pad(0.3)) },
       m.name, " ", el("small", {}, m.licence_no), state_ ? el("small", { class: "warn" }, ` ${state_}`) : ""));
   }
@@ -163,26 +164,31 @@ function healthOf(lastFrameAt) {
 }
 
 function ageText(lastFrameAt) {
-  if (lastFrameAt == null) return "no frame yet";
+  if (lastFrameAt == null) return t("map.no_frame");
   const s = Math.max(0, Math.round((Date.now() - lastFrameAt) / 1000));
-  if (s < 120) return `last frame ${s} s ago`;
-  if (s < 7200) return `last frame ${Math.round(s / 60)} min ago`;
-  return `last frame ${Math.round(s / 3600)} h ago`;
+  if (s < 120) return t("map.age_s", { n: s });
+  if (s < 7200) return t("map.age_min", { n: Math.round(s / 60) });
+  return t("map.age_h", { n: Math.round(s / 3600) });
 }
 
 // colour a camera's marker and list entry by the age of its newest frame
 function judgeCamera(entry) {
   const h = healthOf(entry.lastFrameAt);
-  entry.marker.setStyle({ fillColor: colour(`cam-${h}`) });
+  if (entry.health !== h) {
+    entry.health = h;
+    entry.marker.setStyle({ fillColor: colour(`cam-${h}`) });
+  }
   entry.marker.getElement()?.setAttribute("data-health", h);
   const li = document.querySelector(`#camera-list li[data-camera="${entry.camera.id}"]`);
   if (li) {
     li.dataset.health = h;
-    li.title = `${HEALTH_LABEL[h]}, ${ageText(entry.lastFrameAt)}`;
+    li.title = t("map.camera_health", { health: healthLabel(h), age: ageText(entry.lastFrameAt) })
+      + (entry.lastFrameAt == null ? "" : ` (${when(new Date(entry.lastFrameAt))})`);
     const dot = li.querySelector(".cam-dot");
     if (dot) dot.style.background = colour(`cam-${h}`);
     const age = li.querySelector(".age");
-    if (age) age.textContent = ` ${HEALTH_LABEL[h]}`;
+    const text = ` ${t("map.camera_health", { health: healthLabel(h), age: ageText(entry.lastFrameAt) })}`; // shown: a phone has no hover
+    if (age && age.textContent !== text) age.textContent = text;
   }
 }
 
@@ -193,9 +199,9 @@ function judgeCameras() {
 // a new frame of a camera (live event): its health follows at once
 export function noteFrame(f) {
   const entry = cameraMarks.get(f.camera_id);
-  const t = Date.parse(f.captured_at);
-  if (!entry || Number.isNaN(t)) return;
-  if (entry.lastFrameAt == null || t > entry.lastFrameAt) entry.lastFrameAt = t;
+  const at = Date.parse(f.captured_at);
+  if (!entry || Number.isNaN(at)) return;
+  if (entry.lastFrameAt == null || at > entry.lastFrameAt) entry.lastFrameAt = at;
   judgeCamera(entry);
 }
 
@@ -205,7 +211,7 @@ async function drawCamera(c, clist) {
   entry.marker = L.circleMarker([c.latitude, c.longitude], {
     radius: 8, weight: 3, color: colour("camera"), fillColor: colour("cam-offline"), fillOpacity: 0.95,
     className: "camera-marker",
-  }).bindTooltip(() => el("span", {}, `${c.name}: ${HEALTH_LABEL[healthOf(entry.lastFrameAt)]}, ${ageText(entry.lastFrameAt)}`))
+  }).bindTooltip(() => el("span", {}, t("map.camera_tip", { name: c.name, health: healthLabel(healthOf(entry.lastFrameAt)), age: ageText(entry.lastFrameAt) })))
     .on("click", () => openCamera(c.id))
     .on("add", () => judgeCamera(entry)); // the layer switch makes a new element
   cameraMarks.set(c.id, entry);
@@ -219,7 +225,7 @@ async function drawCamera(c, clist) {
     if (!c.last_activity_at) throw new Error("never sent anything");
     f = await api(`/cameras/${c.id}/frames/latest`);
   } catch {
-    clist.querySelector(`li[data-camera="${c.id}"] .view`).textContent = " no frame yet";
+    clist.querySelector(`li[data-camera="${c.id}"] .view`).textContent = ""; // its age says "no frame yet"
     return;
   }
   noteFrame(f);
@@ -244,13 +250,13 @@ export async function showCameraView(c, ptz) {
       L.geoJSON(fp, { style: { color: colour("camera"), weight: 1, fillOpacity: 0.08 } }).addTo(layers.footprints),
       L.polygon(wedge(c.latitude, c.longitude, p.azimuth_deg, p.hfov_deg, Math.min(c.max_range_m, 1500)),
         { color: colour("camera"), weight: 2, fillOpacity: 0.35, className: "camera-wedge" })
-        .bindTooltip(() => el("span", {}, `${c.name}: looking ${Math.round(p.azimuth_deg)}°, ${p.hfov_deg.toFixed(1)}° wide`))
+        .bindTooltip(() => el("span", {}, t("map.looking", { name: c.name, az: Math.round(p.azimuth_deg), fov: p.hfov_deg.toFixed(1) })))
         .addTo(layers.cameras),
     ];
     cameraMarks.get(c.id)?.marker.bringToFront(); // the camera stays clickable over its wedge
     if (out) out.textContent = ` ${Math.round(p.azimuth_deg)}°`;
   } catch (e) {
-    if (out) out.textContent = ` ${e.message}`;
+    if (out) out.textContent = ` ${t("common.error_prefix")} ${e.message}`;
   }
 }
 
@@ -264,7 +270,8 @@ export async function refreshDetections() {
     L.circleMarker([d.latitude, d.longitude], {
       radius: 4, weight: 1, color: colour("detection-outline"), fillColor: relationColour(d.relation),
       fillOpacity: 0.9, className: "det-marker",
-    }).bindTooltip(() => el("span", {}, `${d.class} ${label(d.relation)} ${new Date(d.captured_at).toLocaleTimeString()}`))
+    }).bindTooltip(() => el("span", { title: when(d.captured_at) },
+      t("map.detection_tip", { cls: className(d.class), relation: label(d.relation), at: whenShort(d.captured_at) })))
       .addTo(layers.detections);
   }
 }
@@ -302,8 +309,8 @@ export function showAlarm(a) {
   alarmMarkers.delete(a.id);
   if (a.status === "open" && a.latitude != null) {
     const icon = L.divIcon({ className: "", html: el("div", { class: "alarm-marker", "data-alarm": a.id }), iconSize: [14, 14] });
-    const marker = L.marker([a.latitude, a.longitude], { icon, title: `alarm ${a.id}` })
-      .bindTooltip(() => el("span", {}, `alarm ${a.id}: ${label(a.kind)}`))
+    const marker = L.marker([a.latitude, a.longitude], { icon, title: t("map.alarm_title", { id: a.id }) })
+      .bindTooltip(() => el("span", {}, t("map.alarm_tip", { id: a.id, kind: label(a.kind) })))
       .on("click", () => state.openDetail(a.id)); // the same detail as the alarm list opens
     layers.alarms.addLayer(marker);
     alarmMarkers.set(a.id, { marker, mineId: a.mine_id });

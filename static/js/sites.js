@@ -3,6 +3,7 @@
 import { api } from "./api.js";
 import { el, when } from "./dom.js";
 import { editPolygon } from "./editor.js";
+import { has, t } from "./i18n.js";
 import { refreshMap } from "./map.js";
 
 let state;
@@ -10,7 +11,7 @@ let pickPosition = null; // set while "Pick on map" waits for a click
 
 function problem(form, e) {
   form.querySelector(".error")?.remove();
-  form.append(el("p", { class: "error" }, e.message));
+  form.append(el("p", { class: "error", role: "alert" }, `${t("common.error_prefix")} ${e.message}`));
 }
 
 async function onMap(title, geometry) {
@@ -30,11 +31,13 @@ export async function reload() {
 }
 
 // how an object's CRS was tied to WGS84, and how accurately (DESIGN.md §3)
-export function datumLabel(t) {
-  if (!t) return "datum transformation not recorded";
-  const acc = t.accuracy_m == null ? "accuracy not stated" : `±${t.accuracy_m} m`;
-  return `${t.description} (${acc})`;
+export function datumLabel(tr) {
+  if (!tr) return t("sites.no_datum");
+  const acc = tr.accuracy_m == null ? t("sites.no_accuracy") : `±${tr.accuracy_m} m`;
+  return `${tr.description} (${acc})`;
 }
+
+const method = (m) => (has(`sites.method.${m}`) ? t(`sites.method.${m}`) : m);
 
 function listItem(label, actions) {
   return el("li", {}, label, " ", ...actions.map(([text, fn]) => el("button", { type: "button", onclick: fn }, text)));
@@ -44,35 +47,35 @@ async function lists() {
   const form = (id) => document.getElementById(id);
   document.getElementById("admin-mine-list").replaceChildren(...[...state.mines.values()].map((m) => listItem(
     `${m.name} (${m.licence_no}) ${m.valid_from ?? ""}–${m.valid_to ?? ""} · ${m.crs}: ${datumLabel(m.datum_transformation)}`, [
-      ["Edit area", async () => {
+      [t("sites.edit_area"), async () => {
         try {
-          const g = await onMap(`Licensed area of ${m.name}`, m.licensed_area);
+          const g = await onMap(t("sites.mine_area", { name: m.name }), m.licensed_area);
           if (g) { await api(`/mines/${m.id}`, { method: "PUT", body: { licensed_area: g, crs: "EPSG:4326" } }); await reload(); }
         } catch (e) { problem(form("mine-form"), e); }
       }],
-      ["Delete", async () => {
-        if (!confirm(`Delete mine ${m.name}?`)) return;
+      [t("sites.delete"), async () => {
+        if (!confirm(t("sites.delete_mine", { name: m.name }))) return;
         try { await api(`/mines/${m.id}`, { method: "DELETE" }); await reload(); } catch (e) { problem(form("mine-form"), e); }
       }],
     ])));
   document.getElementById("admin-zone-list").replaceChildren(...[...state.zones.values()].map((z) => listItem(
     `${z.name} · ${z.crs}: ${datumLabel(z.datum_transformation)}`, [
-    ["Edit area", async () => {
+    [t("sites.edit_area"), async () => {
       try {
-        const g = await onMap(`Restricted zone ${z.name}`, z.area);
+        const g = await onMap(t("sites.zone_area", { name: z.name }), z.area);
         if (g) { await api(`/restricted-zones/${z.id}`, { method: "PUT", body: { area: g, crs: "EPSG:4326" } }); await reload(); }
       } catch (e) { problem(form("zone-form"), e); }
     }],
-    ["Delete", async () => {
-      if (!confirm(`Delete zone ${z.name}?`)) return;
+    [t("sites.delete"), async () => {
+      if (!confirm(t("sites.delete_zone", { name: z.name }))) return;
       try { await api(`/restricted-zones/${z.id}`, { method: "DELETE" }); await reload(); } catch (e) { problem(form("zone-form"), e); }
     }],
   ])));
   document.getElementById("admin-camera-list").replaceChildren(...[...state.cameras.values()].map((c) => listItem(
     `${c.name} (${c.latitude.toFixed(5)}, ${c.longitude.toFixed(5)})`, [
-      ["Edit", () => fillCamera(c)],
-      ["Delete", async () => {
-        if (!confirm(`Delete camera ${c.name}?`)) return;
+      [t("sites.edit"), () => fillCamera(c)],
+      [t("sites.delete"), async () => {
+        if (!confirm(t("sites.delete_camera", { name: c.name }))) return;
         try { await api(`/cameras/${c.id}`, { method: "DELETE" }); await reload(); } catch (e) { problem(form("camera-form"), e); }
       }],
     ])));
@@ -95,7 +98,7 @@ function fillCamera(c) {
   if (c) f.elements.dem_id.value = c.dem_id;
   const ids = new Set((c?.mine_ids ?? []).map(String));
   for (const o of f.elements.mine_ids.options) o.selected = ids.has(o.value);
-  document.getElementById("camera-form-mode").textContent = c ? `editing ${c.name}` : "new";
+  document.getElementById("camera-form-mode").textContent = c ? t("admin.mode_editing", { name: c.name }) : t("admin.mode_new");
 }
 
 function template(c) {
@@ -114,11 +117,11 @@ async function versions() {
   if (!id) { out.replaceChildren(); return; }
   const items = (await api(`/cameras/${id}/calibrations`)).items;
   out.replaceChildren(...items.map((v) => el("li", { "data-version": v.version },
-    `v${v.version} ${v.method} by ${v.created_by}, ${when(v.created_at)} `,
-    v.is_active ? el("strong", {}, "active") : el("button", { type: "button", onclick: async () => {
+    `${t("sites.version", { version: v.version, method: method(v.method), who: v.created_by, at: when(v.created_at) })} `,
+    v.is_active ? el("strong", {}, t("sites.active")) : el("button", { type: "button", onclick: async () => {
       await api(`/cameras/${id}/calibrations/${v.version}/activate`, { method: "POST" }); versions();
-    } }, "Activate"),
-    v.method === "manual" ? "" : el("a", { href: `/api/v1/cameras/${id}/calibrations/${v.version}/report.png`, target: "_blank" }, " report"))));
+    } }, t("sites.activate")),
+    v.method === "manual" ? "" : el("a", { href: `/api/v1/cameras/${id}/calibrations/${v.version}/report.png`, target: "_blank", title: t("sites.report_title") }, ` ${t("sites.report")}`))));
   const body = document.getElementById("cal-body");
   if (!body.dataset.touched) body.value = items.length ? JSON.stringify(
     { intrinsics: items[0].intrinsics, mount: items[0].mount, refraction_k: items[0].refraction_k,
@@ -144,7 +147,7 @@ export async function initSites(s) {
     ev.preventDefault();
     const f = new FormData(ev.target);
     try {
-      const g = await onMap(`Licensed area of ${f.get("name")}`, null);
+      const g = await onMap(t("sites.mine_area", { name: f.get("name") }), null);
       if (!g) return;
       await api("/mines", { method: "POST", body: {
         name: f.get("name"), licence_no: f.get("licence_no"), valid_from: f.get("valid_from"),
@@ -157,7 +160,7 @@ export async function initSites(s) {
     ev.preventDefault();
     const f = new FormData(ev.target);
     try {
-      const g = await onMap(`Restricted zone ${f.get("name")}`, null);
+      const g = await onMap(t("sites.zone_area", { name: f.get("name") }), null);
       if (!g) return;
       await api("/restricted-zones", { method: "POST", body: { name: f.get("name"), description: f.get("description") ?? "", area: g } });
       ev.target.reset();
@@ -197,19 +200,19 @@ export async function initSites(s) {
   document.getElementById("cal-file").onchange = async (ev) => {
     const file = ev.target.files[0];
     if (!file) return;
-    if (file.size > 1_000_000) { problem(document.getElementById("cal-form"), new Error("calibration file: over 1 MB")); return; }
+    if (file.size > 1_000_000) { problem(document.getElementById("cal-form"), new Error(t("sites.file_too_big"))); return; }
     calBody.value = await file.text();
     calBody.dataset.touched = "1";
   };
   document.getElementById("cal-form").onsubmit = async (ev) => {
     ev.preventDefault();
     let body;
-    try { body = JSON.parse(calBody.value); } catch (e) { problem(ev.target, new Error(`calibration JSON: ${e.message}`)); return; }
+    try { body = JSON.parse(calBody.value); } catch (e) { problem(ev.target, new Error(t("sites.bad_json", { reason: e.message }))); return; }
     try {
       const v = await api(`/cameras/${document.getElementById("cal-camera").value}/calibrations`, { method: "POST", body });
       ev.target.querySelector(".error")?.remove();
       delete calBody.dataset.touched;
-      ev.target.append(el("p", { class: "ok" }, `version ${v.version} is active`));
+      ev.target.append(el("p", { class: "ok" }, t("sites.version_active", { version: v.version })));
       await reload();
     } catch (e) { problem(ev.target, e); }
   };

@@ -58,9 +58,9 @@ SETTLED = """(id) => document.getElementById('cam-canvas').dataset.cameraId === 
 
 
 def shown_time(t: datetime) -> str:
-    """A capture time as the caption prints it in the browser's zone."""
+    """A capture time as the caption prints it in the site's zone (here the browser's)."""
     local = t.astimezone(ZoneInfo(ZONE))
-    return local.strftime("%Y-%m-%d %H:%M:%S") + " UTC+08:00"
+    return local.strftime("%Y-%m-%d %H:%M:%S") + " +08:00"
 
 
 class Feed:

@@ -159,10 +159,11 @@ def test_sign_in_map_live_alarm_workflow_and_camera_view(browser, tmp_path: Path
         page.click("button[data-tab=map]")
         box_ = page.locator("#map").bounding_box()
         page.mouse.click(box_["x"] + box_["width"] * 0.45, box_["y"] + box_["height"] * 0.55)
+        # (the camera that sees it best, tests/browser/test_map_pick.py): answered on the map
         page.wait_for_function(
-            "document.getElementById('cam-pick').textContent.startsWith('map point')", timeout=10000
+            "document.getElementById('pick-popup')?.dataset.done === '1'", timeout=10000
         )
-        assert "→ pixel" in page.inner_text("#cam-pick")
+        assert page.inner_text("#cam-pick") == page.inner_text("#pick-popup .pick-text")
         # the camera turns: its wedge and footprint follow the new frame's PTZ, live
         r = c.post(
             f"/api/v1/cameras/{s.camera_id}/frames",

@@ -76,6 +76,14 @@ def on_map(page) -> None:  # type: ignore[no-untyped-def]
     page.locator("#tab-map").wait_for(state="visible")
 
 
+def open_side(page) -> None:  # type: ignore[no-untyped-def]
+    """The mines and cameras list: beside the map, or (phone) in the drawer opened by its button."""
+    toggle = page.locator("#side-toggle")
+    if toggle.is_visible() and toggle.get_attribute("aria-expanded") != "true":
+        toggle.click()
+    page.locator("#side").wait_for(state="visible")
+
+
 @pytest.mark.parametrize("size", list(SIZES))
 def test_map_labels_scale_clusters_clicks_and_camera_health(  # type: ignore[no-untyped-def]
     browser, tmp_path: Path, size: str
@@ -169,10 +177,12 @@ def test_map_labels_scale_clusters_clicks_and_camera_health(  # type: ignore[no-
         page.screenshot(path=str(SHOTS / f"map-camera-click-{size}.png"))
         # and so does a click on a camera in the side panel's list
         on_map(page)
+        open_side(page)
         page.locator(f"#camera-list li[data-camera='{silent}']").click()
         page.locator("#tab-camera").wait_for(state="visible", timeout=5000)
         assert page.input_value("#cam-select") == silent
         on_map(page)
+        open_side(page)
         page.locator(f"#camera-list li[data-camera='{cam}']").click()
         page.wait_for_function(SETTLED, arg=cam, timeout=10000)
         assert page.input_value("#cam-select") == cam
@@ -204,6 +214,7 @@ def test_map_labels_scale_clusters_clicks_and_camera_health(  # type: ignore[no-
         # a label hidden because it overlapped another shows once its mine is zoomed to
         on_map(page)
         for mine in hidden:
+            open_side(page)
             page.locator(f"#mine-list li[data-mine='{mine}']").click()
             page.wait_for_timeout(600)  # the zoom animation
             label = page.locator(f".mine-label [data-mine='{mine}']")

@@ -75,3 +75,28 @@ def test_machines_are_sized_by_range_and_hidden_by_terrain(world: World) -> None
     # the pit floor under the near rim is out of sight from Tower A
     hidden, _ = drawn_at(-30.0, 20.0, zoom=4.0)
     assert hidden == []
+
+
+def test_a_machine_at_the_edge_is_reported_clipped_to_the_picture(world: World) -> None:
+    """A box partly past the picture's edge is cut to it (the server refuses boxes off the
+    image, and the whole batch with them)."""
+    spec = CAMERAS[0]
+    m = Machine("x", "excavator", [(0, 0), (1, 0)], 1.0)
+    p = look_at(world, spec, -800.0, 200.0, 2.0)
+    full = None
+    for k in range(400):  # turn left step by step until the machine leaves on the right
+        v = view(world, spec, type(p)(p.pan - 0.05 * k, p.tilt, p.zoom))
+        seen = draw(
+            world, v, np.zeros((spec.height, spec.width, 3), np.uint8), [(m, -800.0, 200.0)]
+        )
+        if not seen:
+            break
+        (d,) = seen
+        assert -0.5 <= d.bbox[0] < d.bbox[2] <= spec.width - 0.5
+        assert -0.5 <= d.bbox[1] < d.bbox[3] <= spec.height - 0.5
+        width = d.bbox[2] - d.bbox[0]
+        full = full or width
+        if width < 0.8 * full:
+            assert d.bbox[2] == spec.width - 0.5  # cut at the edge, not moved
+            return
+    pytest.fail("the machine never reached the picture's right edge")

@@ -14,6 +14,7 @@ def test_each_literal_type_spells_exactly_its_enum() -> None:
         (kinds.AlarmKindName, kinds.AlarmKind),
         (kinds.AlarmStatusName, kinds.AlarmStatus),
         (kinds.DispositionName, kinds.Disposition),
+        (kinds.LevelName, kinds.Level),
     ]
     for lit, enum in pairs:
         assert list(get_args(lit)) == [m.value for m in enum], enum.__name__
@@ -27,7 +28,7 @@ def test_vocabulary_lists_every_term_with_a_label() -> None:
     assert [t["value"] for t in v["alarm_kinds"]] == sorted(
         kinds.ALARMING, key=list(kinds.AlarmKind).index
     )
-    for group in ("relations", "alarm_statuses", "dispositions", "end_reasons"):
+    for group in ("relations", "alarm_statuses", "dispositions", "end_reasons", "incident_levels"):
         for t in v[group]:
             assert t["label"] and t["label"] == kinds.LABELS[t["value"]], t
     assert all(isinstance(t["value"], str) and type(t["value"]) is str for t in v["relations"])
