@@ -205,3 +205,41 @@ def test_bulk_actions_report_each_incident(client: TestClient) -> None:
         ).status_code
         == 422
     )
+
+
+def test_worse_after_a_decision_is_not_lost(client: TestClient) -> None:
+    """Acknowledged, then worse: open again, and an undo of a later resolution puts it back
+    to open (not to the acknowledgement the escalation undid)."""
+    c, s, t = client, _site(client), t0()
+    _see(c, s, "out", t)
+    (inc,) = _incidents(c)
+    c.post(f"/api/v1/incidents/{inc['id']}/acknowledge", headers=ADMIN, json={})
+    _see(c, s, "cross", t + timedelta(seconds=30))
+    (inc,) = _incidents(c)
+    assert (inc["status"], inc["acknowledged_at"]) == ("open", None)
+    r = c.post(
+        f"/api/v1/incidents/{inc['id']}/resolve", headers=ADMIN, json={"disposition": "confirmed"}
+    )
+    assert r.status_code == 200, r.text
+    r = c.post(f"/api/v1/incidents/{inc['id']}/undo-resolve", headers=ADMIN)
+    assert r.status_code == 200 and r.json()["status"] == "open", r.text
+
+
+def test_worse_after_a_resolution_opens_a_new_incident(client: TestClient) -> None:
+    """Resolved, then worse: the episode goes on in a new incident that needs action."""
+    c2, s2, t = client, _site(client), t0()
+    first = _see(c2, s2, "out", t, track="ex-2")
+    resolved = next(i for i in _incidents(c2) if first["track_id"] in i["track_ids"])
+    r = c2.post(
+        f"/api/v1/incidents/{resolved['id']}/resolve",
+        headers=ADMIN,
+        json={"disposition": "false_positive"},
+    )
+    assert r.status_code == 200, r.text
+    worse = _see(c2, s2, "cross", t + timedelta(seconds=30), track="ex-2")
+    assert worse["alarm_id"] == first["alarm_id"]  # the same episode, 270 m further out
+    now = next(i for i in _incidents(c2, needs_action=True) if first["track_id"] in i["track_ids"])
+    assert now["id"] != resolved["id"] and now["max_distance_outside_m"] > 300
+    alarm = c2.get(f"/api/v1/alarms/{first['alarm_id']}", headers=ADMIN).json()["alarm"]
+    assert alarm["incident_id"] == now["id"]
+    assert _incidents(c2, status="resolved")[0]["id"] == resolved["id"]

@@ -12,6 +12,7 @@ from sqlalchemy.orm import Session
 
 from app.db.alarm_models import Alarm, Incident
 from app.db.base import Base
+from app.db.detection_models import Detection
 from app.db.migrate import downgrade, upgrade
 from app.main import create_app
 from tests.conftest import ADMIN, make_settings
@@ -47,8 +48,20 @@ def test_alarms_stored_before_incidents_get_one_each(db_url: str, tmp_path: Path
             json={"disposition": "confirmed", "note": "fined"},
         )
         assert r.status_code == 200, r.text
+
+    def links() -> list[tuple[int, int | None]]:
+        engine = create_engine(db_url)
+        with Session(engine) as db:
+            got = list(db.execute(select(Detection.id, Detection.alarm_id).order_by(Detection.id)))
+        engine.dispose()
+        return [tuple(r) for r in got]  # type: ignore[misc]
+
+    before = links()
+    assert before and all(alarm for _, alarm in before)
     downgrade(db_url, "0008")
     upgrade(db_url)
+    # rebuilding `alarms` (SQLite batch mode) must not cascade into the rows that name them
+    assert links() == before
     engine = create_engine(db_url)
     with Session(engine) as db:
         alarms = {a.id: a for a in db.scalars(select(Alarm))}

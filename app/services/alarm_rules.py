@@ -225,6 +225,6 @@ def _open(st: RuleState, track: Track, det: DetRow, since: datetime) -> Alarm:
     a.detection_count = linked
     _store(a, fold(_episode(a), det), EPISODE_FIELDS)
     details = {"kind": a.kind, "mine_id": a.mine_id, "zone_id": a.zone_id}
-    incidents.join(session, a, st.rules.incident, st.incidents)  # announced after the alarm
+    incidents.join(session, a, st.rules.incident, st.incidents, since)  # announced after it
     st.keep(a, Change.RAISED, details, opening=det)  # which names its incident
     return a

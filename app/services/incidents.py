@@ -88,44 +88,66 @@ def _violating(kind: str) -> bool:
     return rule.level_of(kind) == Level.VIOLATION
 
 
-def join(session: Session, a: Alarm, settings: rule.Settings, pending: Pending) -> Incident:
-    """Put a just-opened alarm into its incident (a new one if none fits)."""
-    ep = facts(a, a.opened_at)
-    rows = {i.id: i for i in _candidates(session, ep, settings.gap_s)}
-    target = rule.place([state_of(i) for i in rows.values()], ep, settings)
-    held = max(0.0, (a.last_seen_at - a.opened_at).total_seconds()) if _violating(a.kind) else 0.0
-    if target is None:
-        inc = Incident(
-            kind=a.kind,
-            kinds=[a.kind],
-            opened_at=a.opened_at,
-            episode_count=0,
-            detection_count=0,
-            time_outside_s=0.0,
-            note="",
-            latitude=a.latitude,
-            longitude=a.longitude,
-        )
-        out = rule.opened(0, facts(a))
-        _store(inc, out.incident)
-        session.add(inc)
-        session.flush()
-        change = IncidentChange.RAISED if out.alert else IncidentChange.UPDATED
-    else:
-        inc = rows[target.id]
-        out = rule.seen(target, facts(a), settings)
-        _store(inc, out.incident)
-        change = IncidentChange.ESCALATED if out.alert else IncidentChange.UPDATED
-        if _violating(a.kind) or inc.kind == a.kind:
-            inc.kind = a.kind
-        if a.kind not in inc.kinds:
-            inc.kinds = [*inc.kinds, a.kind]
+def _new(session: Session, a: Alarm, since: datetime, pending: Pending) -> Incident:
+    """A new incident for the alarm (it alerts when it is a violation)."""
+    inc = Incident(
+        kind=a.kind,
+        kinds=[a.kind],
+        opened_at=a.opened_at,
+        episode_count=0,
+        detection_count=0,
+        time_outside_s=0.0,
+        note="",
+        latitude=a.latitude,
+        longitude=a.longitude,
+    )
+    out = rule.opened(0, facts(a))
+    _store(inc, out.incident)
+    session.add(inc)
+    session.flush()
+    _add(inc, a, since)
+    change = IncidentChange.RAISED if out.alert else IncidentChange.UPDATED
+    pending.keep(inc, change, {"alarm_id": a.id, "kind": a.kind})
+    return inc
+
+
+def _add(inc: Incident, a: Alarm, since: datetime) -> None:
+    """Count the alarm in the incident (its time outside from the streak's start)."""
     inc.ended_at = None
     inc.episode_count += 1
     inc.detection_count += a.detection_count
-    inc.time_outside_s += held
+    if _violating(a.kind):
+        inc.time_outside_s += max(0.0, (a.last_seen_at - since).total_seconds())
     inc.latitude, inc.longitude = a.latitude, a.longitude
     a.incident_id = inc.id
+
+
+def join(
+    session: Session,
+    a: Alarm,
+    settings: rule.Settings,
+    pending: Pending,
+    since: datetime | None = None,
+) -> Incident:
+    """Put a just-opened alarm (its streak held since `since`) into its incident, a new one
+    if none fits."""
+    since = since or a.opened_at
+    ep = facts(a, a.opened_at)
+    rows = {i.id: i for i in _candidates(session, ep, settings.gap_s)}
+    target = rule.place([state_of(i) for i in rows.values()], ep, settings)
+    if target is None:
+        return _new(session, a, since, pending)
+    inc = rows[target.id]
+    out = rule.seen(target, facts(a), settings)
+    if out.escalated and inc.status == AlarmStatus.ACKNOWLEDGED:
+        inc.acknowledged_by = inc.acknowledged_at = None
+    _store(inc, out.incident)
+    change = IncidentChange.ESCALATED if out.alert else IncidentChange.UPDATED
+    if _violating(a.kind) or inc.kind == a.kind:
+        inc.kind = a.kind
+    if a.kind not in inc.kinds:
+        inc.kinds = [*inc.kinds, a.kind]
+    _add(inc, a, since)
     pending.keep(inc, change, {"alarm_id": a.id, "kind": a.kind})
     return inc
 
@@ -142,6 +164,13 @@ def seen(
     if inc is None:
         return
     out = rule.seen(state_of(inc), facts(a), settings)
+    if out.escalated and inc.status == AlarmStatus.RESOLVED:
+        # decided already, and now worse: the episode goes on in a new incident, which alerts
+        _new(session, a, a.opened_at, pending)
+        return
+    if out.escalated and inc.status == AlarmStatus.ACKNOWLEDGED:
+        # back to open: what was acknowledged is not what is happening now (audited before)
+        inc.acknowledged_by = inc.acknowledged_at = None
     _store(inc, out.incident)
     inc.detection_count += 1
     if a.last_seen_at > before and _violating(a.kind):
@@ -162,10 +191,12 @@ def ended(session: Session, a: Alarm, pending: Pending | None = None) -> None:
     )
     # and the alarms of this unit of work not flushed yet (one opened in this batch)
     held = (o for o in session.identity_map.values() if isinstance(o, Alarm))
-    others = (o for o in (*stored, *held) if o.incident_id == inc.id and o is not a)
+    others = [o for o in (*stored, *held) if o.incident_id == inc.id and o is not a]
     if any(o.ended_at is None for o in others):
         return
-    inc.ended_at = a.ended_at
+    # the latest end of its episodes (the stale sweep ends them in no particular order)
+    ends = [o.ended_at for o in (*others, a) if o.ended_at is not None]
+    inc.ended_at = max(ends) if ends else a.ended_at
     details = {"alarm_id": a.id, "reason": a.end_reason}
     if pending is None:
         incident_changed(session, inc, IncidentChange.ENDED, details=details)

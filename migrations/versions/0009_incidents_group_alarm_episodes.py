@@ -188,7 +188,7 @@ def _backfill() -> None:
                 ended_at=a["ended_at"],
                 episode_count=1,
                 detection_count=a["detection_count"],
-                time_outside_s=0.0,
+                time_outside_s=0.0 if warning else _seconds(a["opened_at"], a["last_seen_at"]),
                 max_distance_outside_m=a["max_distance_outside_m"],
                 alerted_level=None if warning else level,
                 alerted_distance_m=None if warning else (a["max_distance_outside_m"] or 0.0),
@@ -207,3 +207,16 @@ def _backfill() -> None:
         conn.execute(
             sa.update(alarms).where(alarms.c.id == a["id"]).values(incident_id=res.scalar_one())
         )
+
+
+def _seconds(start: object, end: object) -> float:
+    """Seconds between two stored times (SQLite gives strings, PostgreSQL datetimes)."""
+    from datetime import datetime
+
+    def at(v: object) -> datetime:
+        return v if isinstance(v, datetime) else datetime.fromisoformat(str(v))
+
+    try:
+        return max(0.0, (at(end) - at(start)).total_seconds())
+    except (TypeError, ValueError):
+        return 0.0

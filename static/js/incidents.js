@@ -114,7 +114,9 @@ async function bulk(action, disposition) {
   const note = document.getElementById("bulk-note").value;
   const out = document.getElementById("bulk-result");
   try {
-    const r = await api("/incidents/bulk", { method: "POST", body: { ids: [...selected], action, disposition, note } });
+    // only what is selected and still shown (a live update may have filtered a row out)
+    const ids = [...selected].filter((id) => rows.get(id) && !rows.get(id).tr.hidden);
+    const r = await api("/incidents/bulk", { method: "POST", body: { ids, action, disposition, note } });
     for (const i of r.items) {
       if (action === "resolve") await offerUndo(i.id, "incidents");
       selected.delete(i.id);
