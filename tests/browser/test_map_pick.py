@@ -294,8 +294,12 @@ def test_map_click_shows_the_point_in_the_camera_that_sees_it(browser, tmp_path:
         assert "Tower B" in text and text.endswith(ZH["camera.pick_in_grid"]), text
         page.click("#pick-popup .pick-open")
         cell = f"#cam-grid .cam-cell[data-camera-id='{b}']"
+        # (the cell may still carry the previous click's mark for a moment: wait for this one)
         page.wait_for_function(
-            "(s) => document.querySelector(s + ' canvas')?.dataset.mark", arg=cell, timeout=10000
+            "([s, v]) => { const m = document.querySelector(s + ' canvas')?.dataset.mark;"
+            " return m && Math.abs(JSON.parse(m).v - v) < 0.5; }",
+            arg=[cell, pg["v"]],
+            timeout=10000,
         )
         mark = json.loads(page.get_attribute(f"{cell} canvas", "data-mark"))
         assert abs(mark["u"] - pg["u"]) < 0.5 and abs(mark["v"] - pg["v"]) < 0.5, (mark, pg)
