@@ -195,8 +195,26 @@ def cmd_worker(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, _stop)
     name = args.name or f"worker-{os.getpid()}"
     print(f"PitWatch delivery worker {name} running", flush=True)
+    checker = None
+    if settings.run_checks:
+        from app.services.checker import start_checker
+
+        checker = start_checker(factory, settings)
     from_settings(factory, settings, name).run(stop, settings.webhook_poll_s)
+    if checker:
+        checker[1].set()
+        checker[0].join(timeout=20)
     return 0
+
+
+def _drift(text: str | None) -> tuple[float, float, float]:
+    """PAN,TILT,ROLL degrees of `--drift`."""
+    if not text:
+        return (0.0, 0.0, 0.0)
+    parts = [float(x) for x in text.split(",")]
+    if len(parts) != 3 or any(abs(x) > 5 for x in parts):
+        raise ValueError("--drift wants PAN,TILT,ROLL in degrees, each within ±5")
+    return (parts[0], parts[1], parts[2])
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -220,10 +238,35 @@ def cmd_demo(args: argparse.Namespace) -> int:
             speed=args.speed,
             interval_s=args.interval,
             duration_s=args.duration,
+            drift=_drift(args.drift),
+            drift_after_s=args.drift_after,
         )
-    except RuntimeError as exc:
+    except (RuntimeError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+
+
+def _onvif_password(args: argparse.Namespace) -> str | None:
+    """The ONVIF password from the environment variable named (None: an error was printed)."""
+    import os
+    import re
+
+    if not args.onvif:
+        return ""
+    if args.ptz or args.ptz_file:
+        print("error: --onvif reads the PTZ from the camera: no --ptz/--ptz-file", file=sys.stderr)
+        return None
+    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", args.onvif_password_env):
+        print("error: --onvif-password-env wants the NAME of a variable", file=sys.stderr)
+        return None
+    if args.onvif_password_env not in os.environ:
+        print(
+            f"error: --onvif: put the camera's password in ${args.onvif_password_env} "
+            "(--onvif-password-env names the variable)",
+            file=sys.stderr,
+        )
+        return None
+    return os.environ[args.onvif_password_env]
 
 
 def cmd_detect(args: argparse.Namespace) -> int:
@@ -237,6 +280,9 @@ def cmd_detect(args: argparse.Namespace) -> int:
     key = args.key or os.environ.get("PITWATCH_API_KEY")
     if not key:
         print("error: give --key or set PITWATCH_API_KEY (an ingest key)", file=sys.stderr)
+        return 2
+    onvif_password = _onvif_password(args)
+    if onvif_password is None:
         return 2
     try:
         opts = Options(
@@ -255,6 +301,10 @@ def cmd_detect(args: argparse.Namespace) -> int:
             fps=args.fps,
             frame_interval_s=args.frame_interval,
             max_frames=args.max_frames,
+            onvif_url=args.onvif,
+            onvif_user=args.onvif_user,
+            onvif_password=onvif_password,
+            settle_s=args.settle_s,
         )
         up = run(opts)
     except (ValueError, OSError, RuntimeError) as exc:
@@ -315,8 +365,20 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--duration", type=float, help="stop after this many seconds")
     d.add_argument("--write-video", metavar="DIR", help="only write the demo video and its truth")
     d.add_argument("--video-seconds", type=float, default=12.0)
+    d.add_argument(
+        "--drift",
+        metavar="PAN,TILT,ROLL",
+        help="knock the towers' heads off by these degrees (the camera checks catch it)",
+    )
+    d.add_argument(
+        "--drift-after", type=float, default=300.0, help="script seconds before the drift"
+    )
     d.set_defaults(func=cmd_demo)
-    t = sub.add_parser("detect", help="the reference detector client: find equipment, post it")
+    t = sub.add_parser(
+        "detect",
+        help="the reference detector client: find equipment, post it",
+        allow_abbrev=False,  # `--onvif-password X` must not pass for --onvif-password-env X
+    )
     t.add_argument("source", help="video file, rtsp:// or http:// stream, or a folder of images")
     t.add_argument("--server", default="http://127.0.0.1:8000", help="PitWatch base URL")
     t.add_argument("--key", help="ingest API key (better: PITWATCH_API_KEY in the environment)")
@@ -335,6 +397,17 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--frame-interval", type=float, default=1.0, help="min s between frames sent")
     t.add_argument("--max-frames", type=int)
     t.add_argument("--results", help="write the server's answers (JSON) here")
+    t.add_argument("--onvif", metavar="URL", help="read PTZ from the camera: http://HOST[:PORT]")
+    t.add_argument("--onvif-user", default="admin", help="ONVIF user name")
+    t.add_argument(
+        "--onvif-password-env",
+        metavar="VAR",
+        default="PITWATCH_ONVIF_PASSWORD",
+        help="environment variable holding the ONVIF password",
+    )
+    t.add_argument(
+        "--settle-s", type=float, default=2.0, help="s of stillness after a move before detecting"
+    )
     t.set_defaults(func=cmd_detect)
     c = sub.add_parser(
         "calibrate-intrinsics", help="Zhang's method on calibration images (writes JSON)"

@@ -146,6 +146,21 @@ class Settings(BaseSettings):
         default=None, description="comma-separated delays before each attempt (tests)"
     )
     camera_offline_s: float = Field(default=600.0, gt=0, description="silent: camera.offline")
+
+    # camera checks: image health and pose error from the picture (issue 17)
+    run_checks: bool = Field(default=True, description="check cameras inside serve and worker")
+    check_every_s: float = Field(
+        default=300.0, ge=1, le=86400, description="at most one check per camera this often"
+    )
+    drift_threshold_deg: float = Field(
+        default=0.1, gt=0, le=10, description="a pose error above this is drift"
+    )
+    drift_checks: int = Field(
+        default=3, ge=1, le=100, description="consecutive checks above it: camera.drifted"
+    )
+    auto_correct_pose: bool = Field(
+        default=False, description="a confident drift measurement makes a new calibration"
+    )
     public_url: str | None = Field(default=None, description="base URL in webhook links")
     site_timezone: str | None = Field(
         default=None,

@@ -19,6 +19,7 @@ from app.api import (
     auth,
     calibration_fits,
     calibrations,
+    camera_health,
     cameras,
     datums,
     dems,
@@ -39,6 +40,7 @@ from app.config import Settings, get_settings
 from app.db.engine import make_engine, make_session_factory
 from app.db.ready import DatabaseProbe
 from app.services import events, outbox
+from app.services.checker import start_checker
 from app.services.delivery import start_worker
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
@@ -59,7 +61,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         worker = None
         if settings.run_worker:
             worker = start_worker(app.state.session_factory, settings, f"serve-{os.getpid()}")
+        checker = None
+        if settings.run_checks:
+            checker = start_checker(app.state.session_factory, settings)
         yield
+        if checker:
+            checker[1].set()
+            checker[0].join(timeout=20)
         if worker:
             worker[1].set()
             outbox.WAKE.set()
@@ -93,6 +101,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         dems,
         mines,
         zones,
+        camera_health,
         cameras,
         calibrations,
         calibration_fits,

@@ -97,7 +97,9 @@ def pg_url(request: pytest.FixtureRequest) -> str:
 
 
 def make_settings(db_url: str, tmp_path: Path, **overrides: object) -> Settings:
-    """Settings for a test app on `db_url`."""
+    """Settings for a test app on `db_url` (the camera checker off unless asked for: the
+    tests of the checks run it by hand, so their timing is theirs)."""
+    overrides.setdefault("run_checks", False)
     return Settings(
         data_dir=tmp_path / "data", database_url=db_url, bootstrap_admin_key=ADMIN_KEY, **overrides
     )  # type: ignore[arg-type]

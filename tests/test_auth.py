@@ -92,7 +92,13 @@ def test_scopes_are_enforced_on_every_endpoint(client: TestClient) -> None:
             ("/api/v1/users", "/api/v1/api-keys", "/api/v1/audit", "/api/v1/webhooks")
         )
         assert (r.status_code == 403) == wants_more, (method, path, r.status_code)
-        workflow = ("/acknowledge", "/resolve", "/undo-resolve", "/incidents/bulk")
+        workflow = (
+            "/acknowledge",
+            "/resolve",
+            "/undo-resolve",
+            "/incidents/bulk",
+            "/pose-health/check",
+        )
         is_workflow = path.endswith(workflow)
         r = client.request(method, path, headers=operate)
         assert (r.status_code == 403) == (wants_more and not is_workflow), (method, path)

@@ -182,7 +182,7 @@ class AlarmProperties(Out):
     mine_id: int | None
     zone_id: int | None
     camera_id: int
-    track_id: int
+    track_id: int | None = Field(description="none for a camera_fault alarm")
     opened_at: datetime
     last_seen_at: datetime
     ended_at: datetime | None

@@ -10,7 +10,7 @@ from fastapi.responses import JSONResponse
 from pydantic import Field
 
 from app.api.deps import DB, Ingestor, Reader, get_settings
-from app.api.params import Bound, DbId, IdQ, Instant, Paging, Ptz
+from app.api.params import Bound, DbId, IdQ, IngestPtz, Instant, Paging
 from app.api.schemas import (
     DetectionOut,
     DetectionStatus,
@@ -47,7 +47,7 @@ class BatchIn(In):
 
     camera_id: DbId
     captured_at: Instant
-    ptz: Ptz
+    ptz: IngestPtz
     frame_id: str | None = Field(default=None, pattern=r"^[0-9a-f]{32}$")
     objects: list[ObjectIn] = Field(min_length=1, max_length=500)
 

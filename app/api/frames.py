@@ -10,7 +10,7 @@ from fastapi.responses import Response
 from pydantic import Field
 
 from app.api.deps import DB, Ingestor, Reader, get_settings
-from app.api.params import Id, Instant, PanForm, TiltForm, ZoomForm
+from app.api.params import Id, Instant, MovingForm, PanForm, RawZoomForm, SpaceForm, TiltForm
 from app.api.schemas import Out
 from app.config import Settings
 from app.services import frames as frame_service
@@ -27,6 +27,8 @@ class FrameStored(Out):
     camera_id: int
     width: int
     height: int
+    ptz: PtzReading = Field(description="the native reading stored (ONVIF values mapped)")
+    moving: bool
 
 
 class PtzReading(Out):
@@ -37,6 +39,12 @@ class PtzReading(Out):
     zoom: float
 
 
+class RawReading(PtzReading):
+    """What the head reported, when it was not in native degrees."""
+
+    space: str
+
+
 class FrameOut(Out):
     """What a client needs to draw on a frame; the JPEG is at `url`."""
 
@@ -44,6 +52,8 @@ class FrameOut(Out):
     camera_id: int
     captured_at: datetime
     ptz: PtzReading
+    ptz_raw: RawReading | None = Field(description="as the head reported it (ONVIF values)")
+    moving: bool = Field(description="the head was slewing")
     width: int
     height: int
     is_evidence: bool = Field(description="kept as an alarm's evidence (never expires)")
@@ -57,6 +67,8 @@ def _frame_meta(f: Any) -> dict[str, Any]:
         "camera_id": f.camera_id,
         "captured_at": f.captured_at,
         "ptz": {"pan": f.pan, "tilt": f.tilt, "zoom": f.zoom},
+        "ptz_raw": f.ptz_raw,
+        "moving": f.moving,
         "width": f.width,
         "height": f.height,
         "is_evidence": f.is_evidence,
@@ -74,22 +86,32 @@ def post_frame(
     captured_at: Annotated[Instant, Form()],
     pan: PanForm,
     tilt: TiltForm,
-    zoom: ZoomForm,
+    zoom: RawZoomForm,
+    space: SpaceForm = "native",
+    moving: MovingForm = False,
 ) -> dict[str, Any]:
-    """Store a frame with its PTZ state; returns its id."""
+    """Store a frame with its PTZ state (ONVIF values are mapped by the active calibration's
+    PTZ mapping; a frame of a moving head is stored but never used as a reference view)."""
     cam = get_camera(db, camera_id)
     f = frame_service.store_frame(
         db,
         cam,
         file.file.read(),
-        {"pan": pan, "tilt": tilt, "zoom": zoom},
+        {"pan": pan, "tilt": tilt, "zoom": zoom, "space": space, "moving": moving},
         captured_at,
         settings.frame_ttl_s,
         settings.max_future_s,
         settings.max_image_pixels,
     )
     db.commit()
-    return {"frame_id": f.id, "camera_id": camera_id, "width": f.width, "height": f.height}
+    return {
+        "frame_id": f.id,
+        "camera_id": camera_id,
+        "width": f.width,
+        "height": f.height,
+        "ptz": {"pan": f.pan, "tilt": f.tilt, "zoom": f.zoom},
+        "moving": f.moving,
+    }
 
 
 @router.get("/cameras/{camera_id}/frames/latest", response_model=FrameOut)

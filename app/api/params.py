@@ -6,7 +6,7 @@ from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
 from fastapi import Depends, Form, Path, Query, Request
-from pydantic import AfterValidator, AwareDatetime, Field
+from pydantic import AfterValidator, AwareDatetime, Field, model_validator
 
 from app.api.deps import get_settings
 from app.api.schemas import In, Out
@@ -157,12 +157,44 @@ class Ptz(In):
     zoom: Real = Field(gt=0, le=ZOOM_MAX)
 
 
+PtzSpace = Literal["native", "onvif"]
+SPACE_DOC = (
+    "native: the camera's own degree readings (the calibration's mount maps them); onvif: "
+    "ONVIF normalised values, mapped by the calibration version's ptz_mapping"
+)
+
+
+def check_native_zoom(space: str, zoom: float, loc: list[str | int]) -> None:
+    """A native zoom reading must be positive (an ONVIF zoom of 0 is the widest angle)."""
+    if space == "native" and not zoom > 0:
+        raise InvalidError("zoom must be positive for a native reading", loc)
+
+
+class IngestPtz(Ptz):
+    """The PTZ of a frame or detection batch as the head reported it, and whether it moved."""
+
+    zoom: Real = Field(ge=0, le=ZOOM_MAX)
+    space: PtzSpace = Field(default="native", description=SPACE_DOC)
+    moving: bool = Field(
+        default=False, description="the head was slewing (detections are refused then)"
+    )
+
+    @model_validator(mode="after")
+    def _zoom(self) -> IngestPtz:
+        if self.space == "native" and not self.zoom > 0:
+            raise ValueError("zoom must be positive for a native reading")
+        return self
+
+
 PanQ = Annotated[float, Query(ge=-PAN_MAX, le=PAN_MAX)]
 TiltQ = Annotated[float, Query(ge=-TILT_MAX, le=TILT_MAX)]
 ZoomQ = Annotated[Real, Query(gt=0, le=ZOOM_MAX)]
 PanForm = Annotated[float, Form(ge=-PAN_MAX, le=PAN_MAX)]
 TiltForm = Annotated[float, Form(ge=-TILT_MAX, le=TILT_MAX)]
 ZoomForm = Annotated[Real, Form(gt=0, le=ZOOM_MAX)]
+RawZoomForm = Annotated[Real, Form(ge=0, le=ZOOM_MAX)]
+SpaceForm = Annotated[PtzSpace, Form(description=SPACE_DOC)]
+MovingForm = Annotated[bool, Form(description="the head was slewing")]
 
 
 class Page:

@@ -93,7 +93,7 @@ class AlarmOut(Out):
     mine_id: int | None
     zone_id: int | None
     camera_id: int
-    track_id: int
+    track_id: int | None = Field(description="none for a camera_fault alarm")
     incident_id: int | None = Field(description="the incident the episode belongs to")
     opened_at: datetime
     last_seen_at: datetime

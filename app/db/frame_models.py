@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 from datetime import datetime
+from typing import Any
 
 from sqlalchemy import (
+    JSON,
     Float,
     ForeignKey,
     Index,
     Integer,
     LargeBinary,
     String,
+    false,
 )
 from sqlalchemy.orm import Mapped, mapped_column
 
@@ -29,6 +32,9 @@ class Frame(Base):
     pan: Mapped[float] = mapped_column(Float)
     tilt: Mapped[float] = mapped_column(Float)
     zoom: Mapped[float] = mapped_column(Float)
+    # what the head reported when it was not in native degrees: {space, pan, tilt, zoom}
+    ptz_raw: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    moving: Mapped[bool] = mapped_column(default=False, server_default=false())
     width: Mapped[int] = mapped_column(Integer)
     height: Mapped[int] = mapped_column(Integer)
     bytes: Mapped[int] = mapped_column(Integer)

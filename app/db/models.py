@@ -217,6 +217,10 @@ class Camera(Base):
     max_range_m: Mapped[float] = mapped_column(Float, default=20000.0, server_default="20000.0")
     last_activity_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
     offline_notified_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
+    checked_at: Mapped[datetime | None] = mapped_column(UTCDateTime())  # the last health check
+    # the measured pose error (degrees) while it exceeds the threshold: positions get a wider
+    # sigma until the calibration is corrected; None when the pose is trusted
+    pose_error_deg: Mapped[float | None] = mapped_column(Float)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow, onupdate=utcnow)
 
@@ -252,6 +256,8 @@ class CameraCalibration(Base):
     method: Mapped[str] = mapped_column(String(32), default="manual")
     # a fitted camera position {latitude, longitude, height_m}; overrides the camera's own
     position: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    # how the head's reported PTZ becomes native readings (app/geo/ptz_mapping.PtzMapping)
+    ptz_mapping: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     report_png: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True, deferred=True)
     provenance: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     is_active: Mapped[bool] = mapped_column(default=False)
@@ -263,4 +269,5 @@ from app.db import alarm_models as _alarm_models  # noqa: E402,F401  (registers 
 from app.db import detection_models as _detection_models  # noqa: E402,F401
 from app.db import event_models as _event_models  # noqa: E402,F401
 from app.db import frame_models as _frame_models  # noqa: E402,F401
+from app.db import pose_models as _pose_models  # noqa: E402,F401
 from app.db import webhook_models as _webhook_models  # noqa: E402,F401

@@ -91,15 +91,30 @@ def intrinsics(spec: CameraSpec) -> Intrinsics:
     return Intrinsics.linear(spec.fx1, spec.fx1, (spec.width - 1) / 2, (spec.height - 1) / 2)
 
 
-def view(world: World, spec: CameraSpec, preset: Preset, max_range_m: float = 8000.0) -> View:
-    """The site and camera model of a camera at a preset."""
+def view(
+    world: World,
+    spec: CameraSpec,
+    preset: Preset,
+    max_range_m: float = 8000.0,
+    pose_error: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> View:
+    """The site and camera model of a camera at a preset; `pose_error` (Δpan, Δtilt, Δroll
+    degrees) makes the camera truly mounted as Mount(Δpan, Δtilt, Δroll) while the server
+    believes Mount(): frames drawn with it show a drifted camera."""
     lon, lat = lonlat(spec.e, spec.n)
     frame = LocalFrame.build(world.grid, lat, lon, max_range_m)
     site = Site(
         world.cast, frame, camera_height(world, spec), REFRACTION_K, max_range_m=max_range_m
     )
+    pan_err, tilt_err, roll_err = (float(a) for a in pose_error)
     model = CameraModel.at_ptz(
-        intrinsics(spec), Mount(), preset.pan, preset.tilt, preset.zoom, spec.width, spec.height
+        intrinsics(spec),
+        Mount(azimuth_offset_deg=pan_err, tilt_offset_deg=tilt_err, roll_deg=roll_err),
+        preset.pan,
+        preset.tilt,
+        preset.zoom,
+        spec.width,
+        spec.height,
     )
     return View(spec, preset, site, model)
 

@@ -84,6 +84,8 @@ def demo_settings(demo_dir: Path, url: str, host: str, port: int) -> Settings:
         public_url=f"http://{host}:{port}",
         # frames every few seconds from two cameras: keep ten minutes of them, not a day
         frame_ttl_s=600,
+        # check the cameras every minute, so a drift shows within a few minutes
+        check_every_s=float(os.environ.get("PITWATCH_CHECK_EVERY_S", "60")),
     )
 
 
@@ -95,13 +97,19 @@ def run_demo(
     speed: float = 1.0,
     interval_s: float = 2.0,
     duration_s: float | None = None,
+    drift: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    drift_after_s: float = 300.0,
 ) -> int:
-    """Build or reuse the demo site, serve it and run the simulator until Ctrl-C."""
+    """Build or reuse the demo site, serve it and run the simulator until Ctrl-C (its
+    towers' PTZ heads served and read over ONVIF; `drift`: the heads knocked off by that
+    many degrees after `drift_after_s` of script time)."""
     import uvicorn
 
     from app.demo.render import world_for
+    from app.demo.scenario import CAMERAS
     from app.demo.simulator import Simulator
     from app.demo.site import ensure_site
+    from app.demo.towers import Tower, start_towers
     from app.detect.uplink import Uplink
     from app.main import create_app
 
@@ -121,6 +129,7 @@ def run_demo(
     thread.start()
     stop = threading.Event()
     uplink = None
+    towers: list[Tower] = []
     try:
         wait_up(base, thread)
         world = world_for()
@@ -136,8 +145,24 @@ def run_demo(
             "  Ctrl-C stops everything\n",
             flush=True,
         )
+        towers = start_towers(CAMERAS)
+        print(
+            "  tower heads (ONVIF PTZ): " + ", ".join(t.server.url for t in towers),
+            flush=True,
+        )
+        if any(drift):
+            print(f"  the heads drift by {drift}° after {drift_after_s:g} s", flush=True)
         uplink = Uplink(base, ingest_key, demo_dir / "uplink-queue")
-        sim = Simulator(world, ids.camera_ids, uplink, interval_s=interval_s, speed=speed)
+        sim = Simulator(
+            world,
+            ids.camera_ids,
+            uplink,
+            interval_s=interval_s,
+            speed=speed,
+            towers=towers,
+            drift=drift,
+            drift_after_s=drift_after_s,
+        )
         if duration_s is not None:
             threading.Timer(duration_s, stop.set).start()
         sim.run(stop)
@@ -147,6 +172,8 @@ def run_demo(
         stop.set()
         if uplink:
             uplink.close()
+        for t in towers:
+            t.close()
         server.should_exit = True
         thread.join(timeout=15)
     return 0

@@ -12,6 +12,7 @@ import numpy as np
 
 from app.demo.render import View, World, background, draw, view
 from app.demo.scenario import CAMERAS, CameraSpec, Machine, Preset, machines
+from app.demo.towers import Tower
 from app.detect.uplink import Item, Uplink
 
 PAN_S = 6.0  # seconds a camera takes to slew between presets
@@ -23,7 +24,10 @@ class SimCamera:
 
     spec: CameraSpec
     camera_id: int
-    views: dict[int, tuple[View, np.ndarray]] = field(default_factory=dict)
+    views: dict[tuple[int, tuple[float, float, float]], tuple[View, np.ndarray]] = field(
+        default_factory=dict
+    )
+    pose_error: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the head's true error (°)
 
     def preset_index(self, t: float) -> tuple[int, float]:
         """Which preset the camera is at `t` seconds into the script (it cycles), and how
@@ -54,14 +58,15 @@ class SimCamera:
         """The view and its rendered terrain at time `t` (rendered once per preset; at a
         coarser resolution while slewing), and whether the camera is moving."""
         on_the_way = self.moving(t)
+        err = self.pose_error
         if on_the_way is not None:
-            v = view(world, self.spec, on_the_way)
+            v = view(world, self.spec, on_the_way, pose_error=err)
             return v, background(world, v, scale=4), True
         i, _ = self.preset_index(t)
-        if i not in self.views:
-            v = view(world, self.spec, self.spec.presets[i])
-            self.views[i] = (v, background(world, v))
-        return (*self.views[i], False)
+        if (i, err) not in self.views:
+            v = view(world, self.spec, self.spec.presets[i], pose_error=err)
+            self.views[(i, err)] = (v, background(world, v))
+        return (*self.views[(i, err)], False)
 
 
 def render(world: World, cam: SimCamera, fleet: list[Machine], t: float):  # type: ignore[no-untyped-def]
@@ -83,9 +88,14 @@ class Simulator:
         uplink: Uplink,
         interval_s: float = 2.0,
         speed: float = 1.0,
+        towers: list[Tower] | None = None,
+        drift: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        drift_after_s: float = 0.0,
     ) -> None:
         self.world = world
         self.cams = [SimCamera(s, i) for s, i in zip(CAMERAS, camera_ids, strict=True)]
+        self.towers = towers
+        self.drift, self.drift_after_s = drift, drift_after_s
         self.fleet = machines()
         self.uplink = uplink
         self.interval_s = interval_s
@@ -93,9 +103,23 @@ class Simulator:
         self.frames = 0
 
     def tick(self, t: float, when: datetime) -> None:
-        """Render and post one frame per camera at script time `t`."""
-        for cam in self.cams:
+        """Render and post one frame per camera at script time `t`; with towers, the PTZ
+        posted is what the camera's head reports over ONVIF (and whether it is moving)."""
+        for k, cam in enumerate(self.cams):
+            if any(self.drift) and t >= self.drift_after_s:
+                cam.pose_error = self.drift  # the head was knocked: it points off from now on
             img, v, drawn, moving = render(self.world, cam, self.fleet, t)
+            ptz: dict[str, object] = {
+                "pan": v.preset.pan,
+                "tilt": v.preset.tilt,
+                "zoom": v.preset.zoom,
+            }
+            if self.towers is not None:
+                tower = self.towers[k]
+                if not moving:
+                    tower.point(v.preset)
+                ptz = tower.read()
+                moving = moving or bool(ptz["moving"])
             ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 82])
             assert ok
             objects = [
@@ -108,15 +132,9 @@ class Simulator:
                 for d in drawn
                 if not moving
             ]
-            p = v.preset
+            ptz["moving"] = moving
             self.uplink.send(
-                Item(
-                    cam.camera_id,
-                    when.isoformat(),
-                    {"pan": p.pan, "tilt": p.tilt, "zoom": p.zoom},
-                    objects,
-                    jpg.tobytes(),
-                )
+                Item(cam.camera_id, when.isoformat(), ptz, objects, jpg.tobytes())  # type: ignore[arg-type]
             )
             self.frames += 1
 

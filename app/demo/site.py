@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import httpx
 
 from app.demo.render import World
 from app.demo.scenario import CAMERAS, MINES, ZONE, lonlat
+from app.demo.towers import MAPPING
 from app.geo.local import REFRACTION_K
 
 DEM_NAME = "Demo terrain (procedural)"
@@ -97,6 +98,8 @@ def ensure_site(c: httpx.Client, world: World) -> SiteIds:
                     "refraction_k": REFRACTION_K,
                     "pixel_sigma_px": 1.0,
                     "calibration_sigma_deg": 0.02,
+                    # the tower heads report ONVIF generic values (app/demo/towers.py)
+                    "ptz_mapping": asdict(MAPPING),
                 },
             )
         )

@@ -5,14 +5,24 @@ from __future__ import annotations
 import json
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import cv2
 
 from app.detect.sources import open_source
 from app.detect.uplink import Item, Uplink
+
+if TYPE_CHECKING:
+    from app.detect.onvif_ptz import OnvifPtz, PtzStatus
+
+# a reported position that changes by more than this (normalised units, about 0.2° of pan on
+# a 360° head) between frames is a move, even when the camera does not say MOVING
+POSITION_EPS = 1e-3
+Log = Callable[..., None]
 
 
 @dataclass(frozen=True)
@@ -35,6 +45,10 @@ class Options:
     frame_interval_s: float = 1.0
     max_frames: int | None = None
     drain_timeout_s: float = 60.0
+    onvif_url: str | None = None  # read PTZ from the camera: http://HOST[:PORT]
+    onvif_user: str = ""
+    onvif_password: str = ""
+    settle_s: float = 2.0  # no detections until the head has been still this long
 
 
 def _ptz_of(d: dict) -> dict[str, float]:  # type: ignore[type-arg]
@@ -76,30 +90,94 @@ def _backend(o: Options):  # type: ignore[no-untyped-def]
     return OnnxDetector(o.weights, list(o.classes))
 
 
-def run(o: Options, log=print) -> Uplink:  # type: ignore[no-untyped-def]
-    """Process the whole source; returns the uplink (its stats and what is still queued)."""
+def run(o: Options, log: Log = print, clock: Callable[[], float] = time.monotonic) -> Uplink:
+    """Process the whole source; returns the uplink (its stats and what is still queued).
+    `clock` times the settling after a move (--onvif)."""
     det = _backend(o)
+    cam = None
+    if o.onvif_url:
+        from app.detect.onvif_ptz import OnvifPtz
+
+        cam = OnvifPtz.connect(o.onvif_url, o.onvif_user, o.onvif_password)
     up = Uplink(o.server, o.api_key, o.queue_dir, keep_results=True)
     try:
-        _loop(o, det, up)
+        _loop(o, det, up, _Head(cam, o.settle_s, clock, log) if cam else None)
     except KeyboardInterrupt:
         log("interrupted: delivering what is queued", file=sys.stderr)
+    finally:
+        if cam is not None:
+            cam.close()
     return _drain(o, up, log)
 
 
-def _loop(o: Options, det, up: Uplink) -> None:  # type: ignore[no-untyped-def]
-    """Detect and send, frame by frame."""
-    last_ptz: dict[str, float] | None = None
+class _Head:
+    """The camera's PTZ read over ONVIF once per frame, and whether it has settled."""
+
+    def __init__(
+        self, cam: OnvifPtz, settle_s: float, clock: Callable[[], float], log: Log
+    ) -> None:
+        self.cam, self.settle_s, self.clock, self.log = cam, settle_s, clock, log
+        self.last_raw: tuple[float, float, float] | None = None
+        self.moved_at: float | None = None
+        self.failing = False
+
+    def _moved(self, st: PtzStatus) -> bool:
+        raw = (st.pan, st.tilt, st.zoom)
+        last, self.last_raw = self.last_raw, raw
+        if last is None:
+            return False
+        return max(abs(a - b) for a, b in zip(raw, last, strict=True)) > POSITION_EPS
+
+    def read(self) -> dict[str, Any] | None:
+        """The frame's PTZ (moving: not settled yet), or None while the camera is unreadable."""
+        from app.detect.onvif_ptz import OnvifError
+
+        try:
+            st = self.cam.status()
+        except OnvifError as exc:
+            if not self.failing:
+                self.log(f"PTZ unknown, sending nothing: {exc}", file=sys.stderr)
+            self.failing = True
+            self.moved_at = self.clock()  # it may have moved meanwhile
+            return None
+        if self.failing:
+            self.log("PTZ readable again", file=sys.stderr)
+            self.failing = False
+        now = self.clock()
+        if self._moved(st) or st.moving:
+            self.moved_at = now
+        settling = self.moved_at is not None and now - self.moved_at < self.settle_s
+        return {
+            "pan": st.pan,
+            "tilt": st.tilt,
+            "zoom": st.zoom,
+            "space": "onvif",
+            "moving": st.moving or settling,
+        }
+
+
+def _loop(o: Options, det: Any, up: Uplink, head: _Head | None = None) -> None:
+    """Detect and send, frame by frame. With `head` (ONVIF), a frame taken while the head
+    moves or settles gets no detections: it is posted flagged moving and the detector
+    starts again."""
+    last_ptz: dict[str, Any] | None = None
     last_frame_at: datetime | None = None
     for n, f in enumerate(open_source(o.source, o.start, o.fps), start=1):
-        track = o.ptz_track[min(f.index, len(o.ptz_track) - 1)] if o.ptz_track else None
-        ptz = f.ptz or track or o.ptz
-        if ptz is None:
-            raise ValueError(f"no PTZ for {f.name}: give --ptz, --ptz-file or a sidecar JSON")
-        if last_ptz is not None and ptz != last_ptz:
-            det.reset()  # the camera moved: background and tracks start again
-        last_ptz = ptz
-        found = det.detect(f.image)
+        hold = False
+        if head is not None:
+            ptz = head.read()
+            hold = ptz is None or bool(ptz["moving"])
+            if hold:
+                det.reset()
+        else:
+            track = o.ptz_track[min(f.index, len(o.ptz_track) - 1)] if o.ptz_track else None
+            ptz = f.ptz or track or o.ptz
+            if ptz is None:
+                raise ValueError(f"no PTZ for {f.name}: give --ptz, --ptz-file or a sidecar JSON")
+            if last_ptz is not None and ptz != last_ptz:
+                det.reset()  # the camera moved: background and tracks start again
+            last_ptz = ptz
+        found = [] if hold else det.detect(f.image)
         objects = [
             {
                 "class": b.cls or o.motion_class,
@@ -110,13 +188,17 @@ def _loop(o: Options, det, up: Uplink) -> None:  # type: ignore[no-untyped-def]
             for b in found
         ]
         jpeg = None
-        if objects and (
-            last_frame_at is None
-            or (f.captured_at - last_frame_at).total_seconds() >= o.frame_interval_s
+        if (
+            ptz is not None
+            and (objects or hold)
+            and (
+                last_frame_at is None
+                or (f.captured_at - last_frame_at).total_seconds() >= o.frame_interval_s
+            )
         ):
             jpeg = cv2.imencode(".jpg", f.image, [cv2.IMWRITE_JPEG_QUALITY, 85])[1].tobytes()
             last_frame_at = f.captured_at
-        if objects:
+        if ptz is not None and (objects or jpeg is not None):
             up.send(Item(o.camera_id, f.captured_at.isoformat(), ptz, objects, jpeg))
         else:
             up.flush()

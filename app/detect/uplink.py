@@ -23,7 +23,7 @@ class Item:
 
     camera_id: int
     captured_at: str
-    ptz: dict[str, float]
+    ptz: dict[str, Any]  # pan, tilt, zoom (and space, moving: see app/detect/run.py)
     objects: list[dict[str, Any]]
     jpeg: bytes | None = None
     key: str = field(default_factory=lambda: uuid.uuid4().hex)

@@ -16,6 +16,7 @@ from annotated_types import Ge, Gt, Le, Lt, MaxLen, MinLen, doc
 from app.geo.camera import NO_DIST, Dist, LinearZoom, Mount, Zoom, ZoomStop, ZoomTable, dist5
 from app.geo.camera import increasing as _increasing
 from app.geo.local import REFRACTION_K
+from app.geo.ptz_mapping import PtzMapping
 
 Fov = Annotated[float, Gt(0.01), Lt(179)]
 
@@ -75,3 +76,6 @@ class Calibration:
     pixel_sigma_px: Annotated[float, Ge(0.01), Le(1000), doc("pixel noise, 1 sigma")] = 1.0
     calibration_sigma_deg: Annotated[float, Ge(0), Le(10), doc("pointing, 1 sigma")] = 0.05
     position: Position | None = None
+    ptz_mapping: Annotated[
+        PtzMapping | None, doc("how reported ONVIF PTZ becomes native readings (none: degrees)")
+    ] = None

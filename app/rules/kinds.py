@@ -40,6 +40,8 @@ class AlarmKind(StrEnum):
     EXPIRED_LICENCE = "expired_licence"
     RESTRICTED_ZONE = "restricted_zone"
     NEAR_BOUNDARY = "near_boundary"
+    # raised by the camera checks, not by a detection: the camera's positions can't be trusted
+    CAMERA_FAULT = "camera_fault"
 
 
 class AlarmStatus(StrEnum):
@@ -62,6 +64,7 @@ class EndReason(StrEnum):
 
     UNSEEN = "unseen"
     BACK_INSIDE = "back_inside"
+    RECOVERED = "recovered"  # a camera_fault: the camera's checks are fine again
 
 
 class Level(StrEnum):
@@ -87,9 +90,14 @@ class EventType(StrEnum):
     DETECTION_LOCATED = "detection.located"
     CAMERA_FRAME = "camera.frame"
     CAMERA_OFFLINE = "camera.offline"
+    CAMERA_DRIFTED = "camera.drifted"
+    CAMERA_OBSCURED = "camera.obscured"
+    CAMERA_RECOVERED = "camera.recovered"
+    CAMERA_CHECKED = "camera.checked"
 
 
-ALARMING: frozenset[str] = frozenset(m.value for m in AlarmKind)
+# the relations of a detection that raise an alarm (camera_fault comes from the camera checks)
+ALARMING: frozenset[str] = frozenset(m.value for m in AlarmKind if m != AlarmKind.CAMERA_FAULT)
 _E = EventType
 # what a webhook endpoint may subscribe to (live-only events are not delivered)
 WEBHOOK_EVENTS: tuple[str, ...] = tuple(
@@ -106,6 +114,9 @@ WEBHOOK_EVENTS: tuple[str, ...] = tuple(
         _E.INCIDENT_ACKNOWLEDGED,
         _E.INCIDENT_RESOLVED,
         _E.CAMERA_OFFLINE,
+        _E.CAMERA_DRIFTED,
+        _E.CAMERA_OBSCURED,
+        _E.CAMERA_RECOVERED,
     )
 )
 # what a live stream (GET /events) carries (the workflow steps go as alarm.updated and
@@ -121,6 +132,7 @@ LIVE_EVENTS: tuple[str, ...] = tuple(
         _E.INCIDENT_ENDED,
         _E.DETECTION_LOCATED,
         _E.CAMERA_FRAME,
+        _E.CAMERA_CHECKED,
     )
 )
 
@@ -139,7 +151,12 @@ RelationName = Literal[
 ]
 DetectionStatusName = Literal["located", "unlocated"]
 AlarmKindName = Literal[
-    "cross_border", "illegal_mining", "expired_licence", "restricted_zone", "near_boundary"
+    "cross_border",
+    "illegal_mining",
+    "expired_licence",
+    "restricted_zone",
+    "near_boundary",
+    "camera_fault",
 ]
 AlarmStatusName = Literal["open", "acknowledged", "resolved"]
 DispositionName = Literal["confirmed", "false_positive"]
@@ -156,6 +173,9 @@ WebhookEventName = Literal[
     "incident.acknowledged",
     "incident.resolved",
     "camera.offline",
+    "camera.drifted",
+    "camera.obscured",
+    "camera.recovered",
 ]
 
 LABELS: dict[str, str] = {
@@ -168,6 +188,7 @@ LABELS: dict[str, str] = {
     Relation.UNCERTAIN: "uncertain",
     Relation.IGNORED: "ignored",
     Relation.UNLOCATED: "unlocated",
+    AlarmKind.CAMERA_FAULT: "camera fault",
     AlarmStatus.OPEN: "open",
     AlarmStatus.ACKNOWLEDGED: "acknowledged",
     AlarmStatus.RESOLVED: "resolved",
@@ -175,6 +196,7 @@ LABELS: dict[str, str] = {
     Disposition.FALSE_POSITIVE: "false positive",
     EndReason.UNSEEN: "not seen any more",
     EndReason.BACK_INSIDE: "back inside",
+    EndReason.RECOVERED: "camera recovered",
     Level.WARNING: "warning",
     Level.VIOLATION: "violation",
 }

@@ -73,12 +73,16 @@ def detail(session: Session, alarm_id: int) -> dict[str, Any]:
             .order_by(Detection.captured_at, Detection.id)
         )
     )
-    path = session.execute(
-        select(Detection.captured_at, Detection.longitude, Detection.latitude)
-        .where(Detection.track_id == a.track_id, Detection.latitude.is_not(None))
-        .order_by(Detection.captured_at, Detection.id)
-        .limit(5000)
-    ).all()
+    path = (
+        session.execute(
+            select(Detection.captured_at, Detection.longitude, Detection.latitude)
+            .where(Detection.track_id == a.track_id, Detection.latitude.is_not(None))
+            .order_by(Detection.captured_at, Detection.id)
+            .limit(5000)
+        ).all()
+        if a.track_id is not None  # a camera_fault has no track
+        else []
+    )
     trail = list(
         session.scalars(
             select(AuditEntry)

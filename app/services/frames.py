@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import uuid
 from datetime import UTC, datetime, timedelta
+from typing import Any
 
 from sqlalchemy import Select, and_, delete, select
 from sqlalchemy.orm import Session
@@ -15,15 +16,17 @@ from app.errors import InvalidError, NotFoundError
 from app.geo import images
 from app.geo.errors import GeoError
 from app.rules.kinds import EventType
-from app.services import events
+from app.services import events, reference_views
+from app.services.calibrations import active_calibration
 from app.services.cameras import mark_active
+from app.services.ptz import native as native_ptz
 
 
 def store_frame(
     session: Session,
     cam: Camera,
     jpeg: bytes,
-    ptz: dict[str, float],
+    ptz: dict[str, Any],
     captured_at: datetime,
     ttl_s: float,
     max_future_s: float,
@@ -32,6 +35,11 @@ def store_frame(
     """Check the frame's time and JPEG (its header before decoding), store it, expire old
     frames (by server receive time), announce it."""
     now = datetime.now(UTC)
+    moving = bool(ptz.get("moving", False))
+    cal = active_calibration(session, cam.id)
+    if ptz.get("space", "native") == "native" and not ptz["zoom"] > 0:
+        raise InvalidError("zoom must be positive for a native reading", ["body", "zoom"])
+    native, raw = native_ptz(cal, ptz, ("body",))
     if captured_at > now + timedelta(seconds=max_future_s):
         raise InvalidError(
             f"captured_at is more than {max_future_s:g} s in the future", ["body", "captured_at"]
@@ -53,9 +61,11 @@ def store_frame(
         id=uuid.uuid4().hex,
         camera_id=cam.id,
         captured_at=captured_at,
-        pan=ptz["pan"],
-        tilt=ptz["tilt"],
-        zoom=ptz["zoom"],
+        pan=native["pan"],
+        tilt=native["tilt"],
+        zoom=native["zoom"],
+        ptz_raw=raw,
+        moving=moving,
         width=w,
         height=h,
         bytes=len(jpeg),
@@ -73,9 +83,12 @@ def store_frame(
             "camera_id": cam.id,
             "frame_id": frame.id,
             "captured_at": captured_at.isoformat(),
-            "ptz": ptz,
+            "ptz": native,
+            "moving": moving,
         },
     )
+    if not moving and cal is not None:
+        reference_views.auto_capture(session, cam, cal, frame, img)
     return frame
 
 

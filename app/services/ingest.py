@@ -26,6 +26,7 @@ from app.services.alarm_rules import TRACK_FIELDS, Rules, RuleState, apply, end_
 from app.services.area_index import areas_near, mine_rules
 from app.services.camera_cache import CameraState, camera_state
 from app.services.detections import DetRow, insert_rows
+from app.services.ptz import native as native_ptz
 from app.services.tracks import Gates, Want, resolve_tracks
 from app.services.views import View, view_of
 
@@ -256,6 +257,15 @@ def ingest(
     """Store one batch; the response per object (see DESIGN.md §9)."""
     st = camera_state(session, body["camera_id"])  # one query when nothing changed
     cam = st.camera
+    if body["ptz"].get("moving"):
+        raise InvalidError(
+            "the head was moving (ptz.moving is true): a moving picture is not analysed; "
+            "post the frame alone and send detections once the head has settled",
+            ["body", "ptz", "moving"],
+        )
+    original = body
+    ptz, _raw = native_ptz(st.calibration, body["ptz"], ("body", "ptz"))
+    body = {**body, "ptz": ptz}
     _check(body, cam.image_width, cam.image_height, cfg.max_future_s)
     frame_id = body.get("frame_id")
     _check_frame(session, cam.id, frame_id)
@@ -285,6 +295,6 @@ def ingest(
             )
     response = {"camera_id": cam.id, "captured_at": t.isoformat(), "detections": out}
     if key is not None:
-        idempotency.remember(session, actor, key, body, response)
+        idempotency.remember(session, actor, key, original, response)
     session.flush()
     return response

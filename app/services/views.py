@@ -128,7 +128,9 @@ def view_of(
         model = CameraModel.at_ptz(intr, mount, pan, tilt, zoom, cam.image_width, cam.image_height)
     except GeoError as exc:
         raise geo_error(exc) from exc
-    sig = Sigmas(cal.pixel_sigma_px, cal.calibration_sigma_deg, dem.height_sigma_m if dem else 5.0)
+    # a camera whose measured pose error exceeds the threshold points no better than that
+    pointing = max(cal.calibration_sigma_deg, cam.pose_error_deg or 0.0)
+    sig = Sigmas(cal.pixel_sigma_px, pointing, dem.height_sigma_m if dem else 5.0)
     return View(cam, cal, site_for(session, cam, cal, dem), model, sig)
 
 

@@ -18,6 +18,7 @@ import { pickPixel } from "./admin.js";
 import { colour, overlayColour, relationColour } from "./palette.js";
 import { className, label } from "./vocab.js";
 import { markGrid, showGrid, stopGrid } from "./grid.js";
+import { showPose } from "./pose.js";
 
 // Drawing. Everything is drawn in frame pixels; `k` scales line widths and text for a
 // picture shown much smaller than its frame (a grid cell, a phone), see scaleFor.
@@ -290,6 +291,7 @@ async function load(state, id) {
   box.dataset.loading = String(id); // while a picture is on its way (tests wait on it)
   const switching = view.shown?.id !== id;
   if (switching) document.getElementById("cam-view").classList.add("cam-switching");
+  showPose(id); // the health and pose panel beside it (loaded once per camera; live after)
   try {
     const picture = await fetchPicture(id, ctrl.signal);
     if (gen !== view.gen) return; // superseded while the last answer was on its way

@@ -15,6 +15,7 @@ import { colour } from "./palette.js";
 import { showReplay, stopReplay } from "./replay.js";
 import { offerUndo, undoButton } from "./undo.js";
 import { label, terms } from "./vocab.js";
+import { healthOf, healthSummary } from "./camhealth.js";
 
 let mini; // the Leaflet map, made once
 const layers = {}; // base (hillshade), shapes (licences, zones), alarm (position, track), step
@@ -61,6 +62,11 @@ export async function showDetail(id, { live = false } = {}) {
   await showMiniMap(d, gen);
   if (gen !== generation) return;
   stopReplay();
+  if (a.kind === "camera_fault") { // no machine, no track: nothing to replay
+    document.getElementById("detail-replay").replaceChildren(el("h3", {}, t("detail.replay_title")),
+      el("p", { class: "muted" }, t("camhealth.no_replay")));
+    return;
+  }
   showReplay(document.getElementById("detail-replay"), a.id, { onStep: (s) => markStep(s) });
 }
 
@@ -102,9 +108,11 @@ function showActions(a) {
   if (a.status === "open") {
     buttons.push(el("button", { class: "ack", type: "button", onclick: () => act("acknowledge", { note: note.value }) }, t("detail.acknowledge")));
   }
+  // (a camera fault is confirmed as a fault, not as a violation)
+  const words = (v) => (a.kind === "camera_fault" && has(`camhealth.resolve_${v}`) ? `camhealth.resolve_${v}` : `detail.resolve_${v}`);
   for (const d of terms("dispositions")) {
     buttons.push(el("button", { class: `resolve resolve-${d.value}`, type: "button", "data-disposition": d.value,
-      onclick: () => act("resolve", { disposition: d.value, note: note.value }) }, t(`detail.resolve_${d.value}`)));
+      onclick: () => act("resolve", { disposition: d.value, note: note.value }) }, t(words(d.value))));
   }
   const focused = typed != null && document.activeElement === typed;
   box.replaceChildren(note, ...buttons, error);
@@ -129,6 +137,8 @@ function showEvidence(d) {
   const none = document.getElementById("detail-noevidence");
   img.hidden = !d.evidence_url;
   none.hidden = Boolean(d.evidence_url);
+  // (a camera fault has no machine: no evidence frame, so no caption about one)
+  document.querySelector(".detail-evidence figcaption").hidden = d.alarm.kind === "camera_fault";
   img.alt = t("detail.evidence");
   if (d.evidence_url) {
     img.src = d.evidence_url;
@@ -199,8 +209,33 @@ function fact(key, ...value) {
   return el("div", { class: "fact", "data-fact": key }, el("dt", {}, t(`detail.fact_${key}`)), el("dd", {}, ...value));
 }
 
+// a camera_fault: the camera, why it can't be trusted now, and a way to its health panel
+function faultFacts(d) {
+  const a = d.alarm;
+  const open = () => {
+    const sel = document.getElementById("cam-select");
+    sel.value = String(a.camera_id);
+    document.querySelector("#tabs button[data-tab=camera]")?.click();
+  };
+  return [fact("kind", label(a.kind)), fact("status", label(a.status), a.disposition ? ` \u00b7 ${label(a.disposition)}` : ""),
+    fact("camera", d.camera?.name ?? `#${a.camera_id}`, " ",
+      el("a", { href: "#", class: "camera-link", onclick: (e) => { e.preventDefault(); open(); } }, t("camhealth.open_camera"))),
+    el("div", { class: "fact", "data-fact": "camera_health" }, el("dt", {}, t("camhealth.fact_health")),
+      el("dd", {}, healthSummary(healthOf(a.camera_id)))),
+    fact("first_seen", when(a.opened_at)), fact("last_seen", when(a.last_seen_at)),
+    fact("duration", durationText(d.duration_s)),
+    fact("state", d.ongoing ? el("span", { class: "pill pill-ongoing" }, t("detail.ongoing"))
+      : t("detail.ended", { at: when(a.ended_at), reason: label(a.end_reason) })),
+    ...(a.acknowledged_by ? [fact("acknowledged", `${a.acknowledged_by}, ${when(a.acknowledged_at)}`)] : []),
+    ...(a.note ? [fact("note", a.note)] : [])];
+}
+
 function showFacts(d) {
   const a = d.alarm;
+  if (a.kind === "camera_fault") {
+    document.getElementById("detail-facts").replaceChildren(...faultFacts(d));
+    return;
+  }
   const m = d.mine;
   const rows = [fact("kind", label(a.kind)), fact("status", label(a.status),
     a.disposition ? ` \u00b7 ${label(a.disposition)}` : "")];

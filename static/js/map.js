@@ -1,6 +1,7 @@
 // The map: offline DEM hillshade base, optional tiles, mines by state with their names,
-// zones, cameras coloured by the age of their newest frame with a wedge for their view
-// direction and their live footprint, recent located detections, open alarms (clustered
+// zones, cameras filled by the age of their newest frame and ringed by their health (green,
+// amber, red: static/js/camhealth.js) with a wedge for their view direction and their live
+// footprint, recent located detections, open alarms (clustered
 // where they pile up), a legend and a scale bar. A click on an alarm opens its detail, on a
 // camera (marker or side-panel entry) the camera view.
 import * as L from "/static/vendor/leaflet/leaflet-src.esm.js";
@@ -11,6 +12,7 @@ import { ellipse, wedge } from "./geo.js";
 import { t } from "./i18n.js";
 import { colour, hasRelationColour, relationColour } from "./palette.js";
 import { className, label, terms } from "./vocab.js";
+import { STATES, healthOf, healthSummary, onHealth, reasonsText, startHealth, stateText } from "./camhealth.js";
 
 let map;
 let state; // the app's shared state: show(tab), openDetail(id), cameras, mines
@@ -47,6 +49,12 @@ function legend() {
   for (const h of HEALTH_STATES) {
     box.append(el("div", { "data-health": h },
       el("span", { class: "sw cam", style: `background:${colour(`cam-${h}`)}` }), healthText(h)));
+  }
+  // the ring: the server's judgement of the camera (picture, pose, frames)
+  box.append(el("strong", {}, t("camhealth.legend")));
+  for (const s of STATES) {
+    box.append(el("div", { "data-state": s },
+      el("span", { class: "sw ring", style: `border-color:${colour(`cam-health-${s}`)}` }), t(`camhealth.legend_${s}`)));
   }
   const control = L.control({ position: "bottomleft" });
   control.onAdd = () => { L.DomEvent.disableClickPropagation(box); return box; };
@@ -100,7 +108,9 @@ export async function initMap(appState) {
   map.on("zoomend", declutter);
   L.control.scale({ metric: true, imperial: false, position: "bottomright", maxWidth: 160 }).addTo(map);
   setInterval(judgeCameras, HEALTH_EVERY_MS);
+  onHealth(() => { for (const entry of cameraMarks.values()) paintCamera(entry); });
   await refreshMap(state);
+  startHealth(); // every 60 s and after each camera check
   const shown = [...layers.mines.getLayers(), ...layers.cameras.getLayers()];
   if (shown.length) map.fitBounds(L.featureGroup(shown).getBounds().pad(0.2));
 }
@@ -157,7 +167,7 @@ function openCamera(id) {
   state.show("camera");
 }
 
-function healthOf(lastFrameAt) {
+function ageHealth(lastFrameAt) {
   if (lastFrameAt == null) return "offline";
   const age = Date.now() - lastFrameAt;
   return HEALTH.find(([, limit]) => age < limit)?.[0] ?? "offline";
@@ -173,7 +183,7 @@ function ageText(lastFrameAt) {
 
 // colour a camera's marker and list entry by the age of its newest frame
 function judgeCamera(entry) {
-  const h = healthOf(entry.lastFrameAt);
+  const h = ageHealth(entry.lastFrameAt);
   if (entry.health !== h) {
     entry.health = h;
     entry.marker.setStyle({ fillColor: colour(`cam-${h}`) });
@@ -190,6 +200,29 @@ function judgeCamera(entry) {
     const text = ` ${t("map.camera_health", { health: healthLabel(h), age: ageText(entry.lastFrameAt) })}`; // shown: a phone has no hover
     if (age && age.textContent !== text) age.textContent = text;
   }
+}
+
+// ring a camera's marker and badge its list entry with its health (green, amber, red) and
+// the reasons (shown: a phone has no hover)
+function paintCamera(entry) {
+  const h = healthOf(entry.camera.id);
+  const s = STATES.includes(h?.state) ? h.state : null;
+  if (entry.state !== s) {
+    entry.state = s;
+    entry.marker.setStyle({ color: s ? colour(`cam-health-${s}`) : colour("camera") });
+  }
+  const path = entry.marker.getElement();
+  if (path) { if (s) path.setAttribute("data-state", s); else path.removeAttribute("data-state"); }
+  const li = document.querySelector(`#camera-list li[data-camera="${entry.camera.id}"]`);
+  if (!li) return;
+  if (s) li.dataset.state = s; else delete li.dataset.state;
+  const badge = li.querySelector(".cam-state");
+  badge.hidden = !s;
+  badge.className = `cam-state${s ? ` cam-state-${s}` : ""}`;
+  badge.textContent = s ? stateText(s) : "";
+  badge.title = healthSummary(h);
+  const why = li.querySelector(".cam-reasons");
+  why.textContent = s && s !== "green" ? reasonsText(h) : "";
 }
 
 function judgeCameras() {
@@ -211,15 +244,18 @@ async function drawCamera(c, clist) {
   entry.marker = L.circleMarker([c.latitude, c.longitude], {
     radius: 8, weight: 3, color: colour("camera"), fillColor: colour("cam-offline"), fillOpacity: 0.95,
     className: "camera-marker",
-  }).bindTooltip(() => el("span", {}, t("map.camera_tip", { name: c.name, health: healthLabel(healthOf(entry.lastFrameAt)), age: ageText(entry.lastFrameAt) })))
+  }).bindTooltip(() => el("span", {}, t("map.camera_tip", { name: c.name, health: healthLabel(ageHealth(entry.lastFrameAt)), age: ageText(entry.lastFrameAt) }),
+    el("br"), healthSummary(healthOf(c.id))))
     .on("click", () => openCamera(c.id))
-    .on("add", () => judgeCamera(entry)); // the layer switch makes a new element
+    .on("add", () => { judgeCamera(entry); paintCamera(entry); }); // the layer switch makes a new element
   cameraMarks.set(c.id, entry);
   entry.marker.addTo(layers.cameras);
   clist.append(el("li", { "data-camera": c.id, tabindex: 0, role: "button", onclick: () => openCamera(c.id),
     onkeydown: (e) => { if (e.key === "Enter" || e.key === " ") { e.preventDefault(); openCamera(c.id); } } },
-  el("span", { class: "cam-dot" }), c.name, el("small", { class: "muted age" }), el("small", { class: "muted view" })));
+  el("span", { class: "cam-dot" }), c.name, el("span", { class: "cam-state", hidden: "" }),
+  el("small", { class: "muted age" }), el("small", { class: "muted view" }), el("small", { class: "cam-reasons" })));
   judgeCamera(entry);
+  paintCamera(entry);
   let f;
   try {
     if (!c.last_activity_at) throw new Error("never sent anything");
@@ -305,9 +341,12 @@ function restyle() {
 // an alarm on the map while it is open; gone once acknowledged or resolved
 export function showAlarm(a) {
   const old = alarmMarkers.get(a.id);
-  if (old) layers.alarms.removeLayer(old.marker); // (a clustered marker is not on the map itself)
+  if (old?.marker) layers.alarms.removeLayer(old.marker); // (a clustered marker is not on the map itself)
   alarmMarkers.delete(a.id);
-  if (a.status === "open" && a.latitude != null) {
+  if (a.status === "open" && a.kind === "camera_fault") {
+    // at the camera itself: its red ring says it, a marker would hide the camera
+    alarmMarkers.set(a.id, { marker: null, mineId: null });
+  } else if (a.status === "open" && a.latitude != null) {
     const icon = L.divIcon({ className: "", html: el("div", { class: "alarm-marker", "data-alarm": a.id }), iconSize: [14, 14] });
     const marker = L.marker([a.latitude, a.longitude], { icon, title: t("map.alarm_title", { id: a.id }) })
       .bindTooltip(() => el("span", {}, t("map.alarm_tip", { id: a.id, kind: label(a.kind) })))

@@ -125,6 +125,7 @@ export function noteIncident(incident) {
 }
 
 function grouped(alarm, since) {
+  if (alarm.kind === "camera_fault") return false; // a camera's fault is in no incident
   return incidentsSeen.some((s) => s.at >= since && s.mine === (alarm.mine_id ?? null)
     && (!alarm.track_id || !s.tracks.length || s.tracks.includes(alarm.track_id)));
 }
@@ -148,7 +149,8 @@ function alarmNow(alarm) {
   const mine = alarm.mine_id ? options.mineName?.(alarm.mine_id) ?? `#${alarm.mine_id}` : "";
   const cam = alarm.camera_id ? options.cameraName?.(alarm.camera_id) ?? "" : "";
   const title = t("notify.title_alarm", { kind: label(alarm.kind) });
-  const body = [mine, distanceText(alarm.max_distance_outside_m), cam].filter(Boolean).join(" · ");
+  const fault = alarm.kind === "camera_fault"; // no machine: no mine, no distance
+  const body = (fault ? [cam] : [mine, distanceText(alarm.max_distance_outside_m), cam]).filter(Boolean).join(" · ");
   beep();
   desktop(title, body, `alarm-${alarm.id}`, "alarm", alarm.id);
 }

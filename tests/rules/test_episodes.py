@@ -68,7 +68,8 @@ def run(dets: list[Det], settings: Settings = RULE, eps: list[Episode] | None = 
 
 
 def test_vocabulary_alarming_kinds_are_relations() -> None:
-    assert {k.value for k in AlarmKind} <= {r.value for r in Relation}
+    # every kind but camera_fault (raised by the camera checks) is a detection's relation
+    assert {k.value for k in AlarmKind} - {r.value for r in Relation} == {"camera_fault"}
     assert {
         "cross_border",
         "illegal_mining",

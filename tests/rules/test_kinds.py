@@ -26,7 +26,7 @@ def test_vocabulary_lists_every_term_with_a_label() -> None:
     v = kinds.vocabulary()
     assert [t["value"] for t in v["relations"]] == [r.value for r in kinds.Relation]
     assert [t["value"] for t in v["alarm_kinds"]] == sorted(
-        kinds.ALARMING, key=list(kinds.AlarmKind).index
+        {*kinds.ALARMING, "camera_fault"}, key=list(kinds.AlarmKind).index
     )
     for group in ("relations", "alarm_statuses", "dispositions", "end_reasons", "incident_levels"):
         for t in v[group]:
