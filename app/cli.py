@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import getpass
+import math
 import sys
 from collections.abc import Sequence
 
@@ -212,7 +213,7 @@ def _drift(text: str | None) -> tuple[float, float, float]:
     if not text:
         return (0.0, 0.0, 0.0)
     parts = [float(x) for x in text.split(",")]
-    if len(parts) != 3 or any(abs(x) > 5 for x in parts):
+    if len(parts) != 3 or not all(math.isfinite(x) and abs(x) <= 5 for x in parts):
         raise ValueError("--drift wants PAN,TILT,ROLL in degrees, each within ±5")
     return (parts[0], parts[1], parts[2])
 
@@ -240,6 +241,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
             duration_s=args.duration,
             drift=_drift(args.drift),
             drift_after_s=args.drift_after,
+            check_every_s=args.check_every,
         )
     except (RuntimeError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -305,6 +307,7 @@ def cmd_detect(args: argparse.Namespace) -> int:
             onvif_user=args.onvif_user,
             onvif_password=onvif_password,
             settle_s=args.settle_s,
+            still_every_s=args.still_every,
         )
         up = run(opts)
     except (ValueError, OSError, RuntimeError) as exc:
@@ -373,6 +376,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument(
         "--drift-after", type=float, default=300.0, help="script seconds before the drift"
     )
+    d.add_argument(
+        "--check-every", type=float, default=60.0, help="seconds between camera checks"
+    )
     d.set_defaults(func=cmd_demo)
     t = sub.add_parser(
         "detect",
@@ -395,6 +401,12 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--start-time", help="ISO time of a file's first frame (default: now)")
     t.add_argument("--fps", type=float, default=1.0, help="frame rate of an image folder")
     t.add_argument("--frame-interval", type=float, default=1.0, help="min s between frames sent")
+    t.add_argument(
+        "--still-every",
+        type=float,
+        default=300.0,
+        help="post a still frame this often even with nothing detected (camera checks); 0: never",
+    )
     t.add_argument("--max-frames", type=int)
     t.add_argument("--results", help="write the server's answers (JSON) here")
     t.add_argument("--onvif", metavar="URL", help="read PTZ from the camera: http://HOST[:PORT]")

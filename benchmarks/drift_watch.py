@@ -89,7 +89,9 @@ def run(minutes: float, every_s: float, drift: bool, world, recall: float) -> di
             times.append(time.perf_counter() - t0)
             out["checks"] += 1
             p = cam.spec.presets[i]
-            row = CameraCheck(calibration_version=1, pose_ok=est.ok, verdict="ok")
+            row = CameraCheck(
+                frame_id=f"{cam.camera_id}-{k}", calibration_version=1, pose_ok=est.ok, verdict="ok"
+            )
             if est.ok:
                 e = pose_error(Mount(), (p.pan, p.tilt), (p.pan, p.tilt), est.r)
                 row.pan_error_deg, row.tilt_error_deg, row.roll_error_deg = (

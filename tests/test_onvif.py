@@ -212,6 +212,10 @@ def test_dtds_big_bodies_and_unknown_operations_are_refused() -> None:
         r = _post(srv, bomb)
         assert r.status_code == 400 and _subcode(r) == "ter:WellFormed"
         assert "aaaaaaaaaa" not in r.text
+        # the same in UTF-16: a byte search would not see it, the parser does
+        wide = bomb.replace(b'version="1.0"', b'version="1.0" encoding="UTF-16"').decode()
+        r = _post(srv, wide.encode("utf-16"))
+        assert r.status_code == 400 and "DTD" in r.text, r.text
         big = _soap(GET_STATUS + " " * (64 * 1024), _token(_now(), os.urandom(16)))
         assert _post(srv, big).status_code == 413
         reboot = '<SystemReboot xmlns="http://www.onvif.org/ver10/device/wsdl"/>'

@@ -176,3 +176,81 @@ def test_fog_gives_no_estimate_and_no_drift(client: TestClient, world: World) ->
     assert "camera.obscured" in events
     health = client.get(f"/api/v1/cameras/{cid}/health", headers=ADMIN).json()
     assert health["state"] == "red" and health["pose_error_deg"] is None
+
+
+def test_a_fault_lasts_through_sweeps_and_obscured_is_told_during_a_drift(
+    hooked: TestClient, db_url: str, world: World
+) -> None:
+    from app.services import alarm_rules
+
+    client = hooked
+    admin = TestClient(client.app, headers=ADMIN)
+    cid = ensure_site(admin, world).camera_ids[0]
+    t = datetime.now(UTC) - timedelta(hours=1)
+    _post_frame(client, cid, _frames(world, (0.0, 0.0, 0.0))[0], t)
+    drifted = _frames(world, ERROR)[0]
+    events: list[str] = []
+    for k in range(3):
+        _post_frame(client, cid, drifted, t + timedelta(minutes=5 * (k + 1)))
+        events += client.post(f"/api/v1/cameras/{cid}/pose-health/check", headers=ADMIN).json()[
+            "events"
+        ]
+    assert events == ["camera.drifted"]
+    fault = client.get(f"/api/v1/cameras/{cid}/health", headers=ADMIN).json()["fault_alarm_id"]
+    # the episode sweep of detections leaves a camera fault alone
+    factory = client.app.state.session_factory  # type: ignore[attr-defined]
+    alarm_rules._SWEPT["at"] = 0.0
+    with factory() as s:
+        alarm_rules.end_stale(s, datetime.now(UTC) + timedelta(days=1), 300)
+        s.commit()
+    a = client.get(f"/api/v1/alarms/{fault}", headers=ADMIN).json()["alarm"]
+    assert a["ended_at"] is None
+    # fog while drifted: camera.obscured is still told, once; the fault stays one alarm
+    img = cv2.imdecode(np.frombuffer(drifted, np.uint8), cv2.IMREAD_COLOR)
+    foggy = cv2.imencode(".jpg", faults.fog(img, 0.95))[1].tobytes()
+    events = []
+    for k in range(3):
+        _post_frame(client, cid, foggy, t + timedelta(minutes=20 + 5 * k))
+        events += client.post(f"/api/v1/cameras/{cid}/pose-health/check", headers=ADMIN).json()[
+            "events"
+        ]
+    assert events == ["camera.obscured"]
+    faults_open = client.get(
+        "/api/v1/alarms", headers=ADMIN, params={"kind": "camera_fault"}
+    ).json()["items"]
+    assert [x["id"] for x in faults_open] == [fault]
+    assert [e for e, _ in _messages(db_url, "camera.")] == ["camera.drifted", "camera.obscured"]
+
+
+def test_with_no_reference_view_the_skyline_measures_pan_and_tilt(
+    client: TestClient, world: World
+) -> None:
+    """Tower B's first preset sees the sky: with its reference view deleted, a check of a
+    frame rendered 0.3° right and 0.2° low matches the DEM skyline to the sky edge."""
+    admin = TestClient(client.app, headers=ADMIN)
+    cid = ensure_site(admin, world).camera_ids[1]
+    spec = CAMERAS[1]
+    p = spec.presets[0]
+    v = view(world, spec, p, pose_error=(ERROR[0], ERROR[1], 0.0))
+    jpeg = cv2.imencode(".jpg", background(world, v), [cv2.IMWRITE_JPEG_QUALITY, 85])[1]
+    r = client.post(
+        f"/api/v1/cameras/{cid}/frames",
+        headers=ADMIN,
+        data={
+            "captured_at": datetime.now(UTC).isoformat(),
+            "pan": p.pan,
+            "tilt": p.tilt,
+            "zoom": p.zoom,
+        },
+        files={"file": ("f.jpg", jpeg.tobytes(), "image/jpeg")},
+    )
+    assert r.status_code == 201, r.text
+    for ref in client.get(f"/api/v1/cameras/{cid}/reference-views", headers=ADMIN).json():
+        client.delete(f"/api/v1/cameras/{cid}/reference-views/{ref['id']}", headers=ADMIN)
+    r = client.post(f"/api/v1/cameras/{cid}/pose-health/check", headers=ADMIN)
+    assert r.status_code == 200, r.text
+    c = r.json()["check"]
+    assert c["pose_method"] == "skyline" and c["pose_ok"], c
+    assert c["pan_error_deg"] == pytest.approx(ERROR[0], abs=0.05)
+    assert c["tilt_error_deg"] == pytest.approx(ERROR[1], abs=0.02)
+    assert c["roll_error_deg"] is None

@@ -139,3 +139,84 @@ def test_frames_in_onvif_units_and_reference_views(client: TestClient) -> None:
     assert gone.status_code == 204
     r = _frame(client, cid, {**_raw(**PTZ), "pan": 7.0})
     assert r.status_code == 422 and "pan" in r.text
+
+
+def test_the_mapping_is_fitted_from_reference_points(client: TestClient) -> None:
+    """A head whose pan runs backwards over a full turn (raw -1..1 = 360..0°) and whose tilt
+    spans -60..30°: reference points seen at its raw readings give that mapping back."""
+    from pyproj import Geod
+
+    site = make_site(client)
+    cid = site.camera_id
+
+    def true_raw(pan: float, tilt: float) -> tuple[float, float]:
+        return (360.0 - pan) / 180.0 - 1.0, (tilt + 60.0) / 45.0 - 1.0
+
+    points = []
+    for k, (dp, dt, u, v) in enumerate(
+        [(-6, 0, 959.5, 539.5), (3, -1.5, 300, 700), (8, 1.0, 1500, 800), (-2, 2.0, 1200, 400)]
+    ):
+        pan, tilt = PTZ["pan"] + dp, PTZ["tilt"] + dt
+        r = client.post(
+            f"/api/v1/cameras/{cid}/locate",
+            headers=ADMIN,
+            json={"ptz": {"pan": pan, "tilt": tilt, "zoom": 1.0}, "points": [[u, v]]},
+        ).json()["results"][0]
+        assert r["status"] == "located", (k, r)
+        rp, rt = true_raw(pan, tilt)
+        points.append(
+            {
+                "pan": rp,
+                "tilt": rt,
+                "zoom": 0.0,
+                "u": u,
+                "v": v,
+                "latitude": r["latitude"],
+                "longitude": r["longitude"],
+                "height": r["height_m"],
+            }
+        )
+        if k == 0:  # the picture's centre: the geodesic azimuth from the camera is the pan
+            cam = client.get(f"/api/v1/cameras/{cid}", headers=ADMIN).json()
+            az = Geod(ellps="WGS84").inv(
+                cam["longitude"], cam["latitude"], r["longitude"], r["latitude"]
+            )[0]
+            assert az % 360 == pytest.approx(pan, abs=0.05)
+    r = client.post(
+        f"/api/v1/cameras/{cid}/calibrations/ptz-mapping", headers=ADMIN, json={"points": points}
+    )
+    assert r.status_code == 201, r.text
+    got = r.json()
+    m = got["calibration"]["ptz_mapping"]
+    assert got["calibration"]["method"] == "ptz_mapping"
+    assert got["fit"]["rms_residual_deg"] < 0.01
+    slope = (m["pan"]["max"] - m["pan"]["min"]) / (m["pan"]["raw_max"] - m["pan"]["raw_min"])
+    assert slope == pytest.approx(-180.0, abs=0.05)  # the direction and scale learnt
+    assert m["pan"]["min"] % 360 == pytest.approx(0.0, abs=0.05) or m["pan"]["min"] % 360 == (
+        pytest.approx(360.0, abs=0.05)
+    )
+    assert (m["tilt"]["min"], m["tilt"]["max"]) == (
+        pytest.approx(-60.0, abs=0.05),
+        pytest.approx(30.0, abs=0.05),
+    )
+    # detections in raw units now land where the native reading puts them
+    obj = [{"class": "excavator", "bbox": box(site.px["cross"])}]
+    rp, rt = true_raw(PTZ["pan"], PTZ["tilt"])
+    raw = {"pan": rp, "tilt": rt, "zoom": 0.0, "space": "onvif"}
+    a = _post(client, batch(site, obj, t0())).json()["detections"][0]
+    b = _post(client, batch(site, obj, t0(), ptz=raw)).json()["detections"][0]
+    assert b["latitude"] == pytest.approx(a["latitude"], abs=2e-6)
+    assert b["longitude"] == pytest.approx(a["longitude"], abs=2e-6)
+    # a point in the wrong place shows in the residuals (a dry run stores nothing)
+    bad = [dict(p) for p in points]
+    bad[1]["longitude"] = bad[1]["longitude"] + 0.01
+    r = client.post(
+        f"/api/v1/cameras/{cid}/calibrations/ptz-mapping",
+        headers=ADMIN,
+        json={"points": bad, "save": False},
+    )
+    assert r.status_code == 201, r.text
+    assert r.json()["calibration"] is None
+    assert max(abs(p["pan_residual_deg"]) for p in r.json()["fit"]["points"]) > 0.1
+    n = len(client.get(f"/api/v1/cameras/{cid}/calibrations", headers=ADMIN).json()["items"])
+    assert n == 2  # the site's and the fitted one: the dry run added none

@@ -16,12 +16,12 @@ from app.api.camera_schemas import (
 )
 from app.api.deps import DB, Admin, get_settings
 from app.api.params import DatumFields, Id, Ptz, Real, ZoomForm
-from app.api.schemas import Out
+from app.api.schemas import In, Out
 from app.config import Settings
 from app.geo.mount_fit import F_SCALE_PX_RANGE, FREE_CHOICES
 from app.geo.patterns import PatternSpec
 from app.geo.zhang import ZhangFlags
-from app.services import intrinsics_fit, reference_fit
+from app.services import intrinsics_fit, ptz_fit, reference_fit
 
 router = APIRouter(prefix="/cameras/{camera_id}/calibrations", tags=["calibration"])
 Pattern = Literal["chessboard", "circles", "acircles", "charuco"]
@@ -155,3 +155,47 @@ def fit_reference_points(camera_id: Id, body: ReferenceFitIn, db: DB, who: Admin
     out = reference_fit.fit_and_store(db, camera_id, data, who.actor)
     db.commit()
     return {**out, "report_url": _report_url(camera_id, out["calibration"])}
+
+
+class OnvifPointIn(In):
+    """A pixel seen at a reading in the head's ONVIF units, and the ground point it shows."""
+
+    pan: float = Field(ge=-1e6, le=1e6, description="as reported (ONVIF)")
+    tilt: float = Field(ge=-1e6, le=1e6, description="as reported (ONVIF)")
+    zoom: float = Field(ge=-1e6, le=1e6, description="as reported (ONVIF)")
+    u: float = Field(ge=-1e5, le=1e5)
+    v: float = Field(ge=-1e5, le=1e5)
+    latitude: float = Field(ge=-90, le=90)
+    longitude: float = Field(ge=-180, le=180)
+    height: float | None = Field(default=None, ge=-1000, le=10_000, description="default: DEM")
+
+
+class PtzMappingFitIn(In):
+    """Reference points in ONVIF units and which axes of the PTZ mapping to fit."""
+
+    points: list[OnvifPointIn] = Field(min_length=2, max_length=500)
+    axes: list[Literal["pan", "tilt"]] = Field(
+        default_factory=lambda: ["pan", "tilt"], min_length=1
+    )
+    table: bool = Field(
+        default=False, description="a table through the points, not a straight line per axis"
+    )
+    save: bool = True
+
+
+class PtzMappingFitOut(Out):
+    """The fitted mapping with each point's native reading and residual, and the version."""
+
+    fit: dict[str, Any]
+    calibration: CalibrationOut | None  # type: ignore[valid-type]
+
+
+@router.post("/ptz-mapping", response_model=PtzMappingFitOut, status_code=201)
+def fit_ptz_mapping(camera_id: Id, body: PtzMappingFitIn, db: DB, who: Admin) -> dict[str, Any]:
+    """Fit how the head's ONVIF readings become native degrees (direction, offset and scale
+    of pan and tilt, or a table) from reference points; the mount and lens are kept."""
+    data = body.model_dump()
+    data["axes"] = list(dict.fromkeys(data["axes"]))
+    out = ptz_fit.fit_and_store(db, camera_id, data, who.actor)
+    db.commit()
+    return out

@@ -12,7 +12,7 @@ from pydantic import Field
 
 from app.api.camera_schemas import CalibrationOut
 from app.api.deps import DB, Admin, Operator, Reader, get_settings
-from app.api.params import Id
+from app.api.params import DbId, Id
 from app.api.schemas import In, Out
 from app.config import Settings
 from app.errors import ConflictError
@@ -108,7 +108,7 @@ class CheckResult(Out):
 class AcceptIn(In):
     """Which measurement to accept (the newest registration of the active version if none)."""
 
-    check_id: int | None = Field(default=None, ge=1)
+    check_id: DbId | None = None
 
 
 class ReferenceIn(In):

@@ -100,6 +100,9 @@ def post_detections(
 ) -> JSONResponse:
     """Locate, classify, track and store a batch (all or nothing)."""
     data = body.model_dump(by_alias=True)
+    for k, default in (("space", "native"), ("moving", False)):
+        if data["ptz"][k] == default:  # so a key first used before these fields hashes alike
+            del data["ptz"][k]
     sha = body_hash(data) if idempotency_key is not None else ""
     scope = idempotency_scope(who)
 

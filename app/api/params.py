@@ -164,12 +164,6 @@ SPACE_DOC = (
 )
 
 
-def check_native_zoom(space: str, zoom: float, loc: list[str | int]) -> None:
-    """A native zoom reading must be positive (an ONVIF zoom of 0 is the widest angle)."""
-    if space == "native" and not zoom > 0:
-        raise InvalidError("zoom must be positive for a native reading", loc)
-
-
 class IngestPtz(Ptz):
     """The PTZ of a frame or detection batch as the head reported it, and whether it moved."""
 

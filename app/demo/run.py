@@ -71,7 +71,9 @@ def wait_up(base: str, server: threading.Thread, timeout_s: float = 30.0) -> Non
     raise RuntimeError(f"the server at {base} did not come up")
 
 
-def demo_settings(demo_dir: Path, url: str, host: str, port: int) -> Settings:
+def demo_settings(
+    demo_dir: Path, url: str, host: str, port: int, check_every_s: float = 60.0
+) -> Settings:
     """The demo server's settings: the environment's, with the demo's own defaults."""
     # the demo site is in Jiangxi: its times in China Standard Time unless the variable says
     # otherwise (set empty: each browser's own zone)
@@ -85,7 +87,7 @@ def demo_settings(demo_dir: Path, url: str, host: str, port: int) -> Settings:
         # frames every few seconds from two cameras: keep ten minutes of them, not a day
         frame_ttl_s=600,
         # check the cameras every minute, so a drift shows within a few minutes
-        check_every_s=float(os.environ.get("PITWATCH_CHECK_EVERY_S", "60")),
+        check_every_s=check_every_s,
     )
 
 
@@ -99,6 +101,7 @@ def run_demo(
     duration_s: float | None = None,
     drift: tuple[float, float, float] = (0.0, 0.0, 0.0),
     drift_after_s: float = 300.0,
+    check_every_s: float = 60.0,
 ) -> int:
     """Build or reuse the demo site, serve it and run the simulator until Ctrl-C (its
     towers' PTZ heads served and read over ONVIF; `drift`: the heads knocked off by that
@@ -121,7 +124,7 @@ def run_demo(
     base = f"http://{host}:{port}"
     creds = credentials(demo_dir)
     admin_key, ingest_key = prepare_database(url, creds)
-    settings = demo_settings(demo_dir, url, host, port)
+    settings = demo_settings(demo_dir, url, host, port, check_every_s)
     server = uvicorn.Server(
         uvicorn.Config(create_app(settings), host=host, port=port, log_level="warning")
     )

@@ -49,6 +49,9 @@ class Options:
     onvif_user: str = ""
     onvif_password: str = ""
     settle_s: float = 2.0  # no detections until the head has been still this long
+    # a still frame at least this often with nothing detected, so the server's camera checks
+    # (image health, pose drift) see a quiet or covered camera too; 0: only with detections
+    still_every_s: float = 300.0
 
 
 def _ptz_of(d: dict) -> dict[str, float]:  # type: ignore[type-arg]
@@ -99,6 +102,14 @@ def run(o: Options, log: Log = print, clock: Callable[[], float] = time.monotoni
         from app.detect.onvif_ptz import OnvifPtz
 
         cam = OnvifPtz.connect(o.onvif_url, o.onvif_user, o.onvif_password)
+        sp = cam.spaces()
+        log(
+            f"ONVIF head at {o.onvif_url}: pan {sp.pan_range}, tilt {sp.tilt_range}, zoom "
+            f"{sp.zoom_range} ({sp.pan_tilt_space}); the server maps these with the camera's "
+            "calibration ptz_mapping (none stored: pan -180..180°, tilt -90..0°, zoom 1..30x; "
+            "fit one with POST /cameras/{id}/calibrations/ptz-mapping)",
+            file=sys.stderr,
+        )
     up = Uplink(o.server, o.api_key, o.queue_dir, keep_results=True)
     try:
         _loop(o, det, up, _Head(cam, o.settle_s, clock, log) if cam else None)
@@ -162,6 +173,7 @@ def _loop(o: Options, det: Any, up: Uplink, head: _Head | None = None) -> None:
     starts again."""
     last_ptz: dict[str, Any] | None = None
     last_frame_at: datetime | None = None
+    last_still_at: datetime | None = None
     for n, f in enumerate(open_source(o.source, o.start, o.fps), start=1):
         hold = False
         if head is not None:
@@ -188,9 +200,17 @@ def _loop(o: Options, det: Any, up: Uplink, head: _Head | None = None) -> None:
             for b in found
         ]
         jpeg = None
+        still_due = (
+            o.still_every_s > 0
+            and not hold
+            and (
+                last_still_at is None
+                or (f.captured_at - last_still_at).total_seconds() >= o.still_every_s
+            )
+        )
         if (
             ptz is not None
-            and (objects or hold)
+            and (objects or hold or still_due)
             and (
                 last_frame_at is None
                 or (f.captured_at - last_frame_at).total_seconds() >= o.frame_interval_s
@@ -198,6 +218,8 @@ def _loop(o: Options, det: Any, up: Uplink, head: _Head | None = None) -> None:
         ):
             jpeg = cv2.imencode(".jpg", f.image, [cv2.IMWRITE_JPEG_QUALITY, 85])[1].tobytes()
             last_frame_at = f.captured_at
+            if not hold:
+                last_still_at = f.captured_at
         if ptz is not None and (objects or jpeg is not None):
             up.send(Item(o.camera_id, f.captured_at.isoformat(), ptz, objects, jpeg))
         else:

@@ -209,10 +209,11 @@ class Projected:
     height: np.ndarray
 
 
-def project(
-    site: Site, cam: CameraModel, lon: np.ndarray, lat: np.ndarray, height: np.ndarray | None = None
-) -> Projected:
-    """Pixels of ground points (height from the DEM where not given), with occlusion."""
+def ground_enu(
+    site: Site, lon: np.ndarray, lat: np.ndarray, height: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ground points as the camera's straight-ray ENU (n, 3) (earth curvature and refraction
+    folded into the height), and their heights (from the DEM where not given)."""
     lon, lat = np.asarray(lon, float), np.asarray(lat, float)
     e, n = site.frame.lonlat_to_enu(lon, lat)
     h = site.frame.ground_height(e, n) if height is None else np.asarray(height, float)
@@ -223,10 +224,18 @@ def project(
             h[missing] = site.frame.ground_height(e[missing], n[missing])
     f = ground_scale(np.where(np.isfinite(h), h, site.camera_h))
     e, n = e / f, n / f  # ground offsets -> the tangent plane the ray lives in
-    dist = np.hypot(e, n)
     c = curvature_coefficient(site.refraction_k)
-    z = h - site.camera_h - c * dist**2
-    enu = np.column_stack([e, n, z])
+    z = h - site.camera_h - c * np.hypot(e, n) ** 2
+    return np.column_stack([e, n, z]), h
+
+
+def project(
+    site: Site, cam: CameraModel, lon: np.ndarray, lat: np.ndarray, height: np.ndarray | None = None
+) -> Projected:
+    """Pixels of ground points (height from the DEM where not given), with occlusion."""
+    enu, h = ground_enu(site, lon, lat, height)
+    e, n = enu[:, 0], enu[:, 1]
+    dist = np.hypot(e, n)
     uv, depth = cam.project_enu(enu)
     inside = np.isfinite(uv).all(axis=1) & (depth > 0)
     inside &= cam.in_frame(np.nan_to_num(uv, nan=-1e9))

@@ -49,8 +49,11 @@ def pose_error(
     """The pose error of the new frame: ref_pt, new_pt are (pan, tilt) readings (native
     degrees; a third item such as zoom is ignored), r the measured camera_ref → camera_new
     rotation."""
+    r = np.asarray(r, float)
+    if r.shape != (3, 3) or not np.isfinite(r).all():
+        raise ValueError("r must be a finite 3x3 rotation (a refused estimate has none)")
     r_ref = rotation(mount, float(ref_pt[0]), float(ref_pt[1]))
-    r_true = np.asarray(r, float) @ r_ref
+    r_true = r @ r_ref
     pan, tilt = float(new_pt[0]), float(new_pt[1])
 
     def fun(x: np.ndarray) -> np.ndarray:

@@ -123,6 +123,15 @@ class PtzMapping:
     tilt: AxisMap = field(default_factory=_tilt)
     zoom: AxisMap = field(default_factory=_zoom)
 
+    def __post_init__(self) -> None:
+        z = self.zoom
+        if min(z.min, z.max, *(p.value for p in z.table)) <= 0:
+            raise ValueError("zoom values must be positive (a zoom of 1 is the widest angle)")
+        for name, limit in (("pan", 3600.0), ("tilt", 360.0)):
+            ax = getattr(self, name)
+            if max(abs(ax.min), abs(ax.max), *(abs(p.value) for p in ax.table)) > limit:
+                raise ValueError(f"{name} values must be within ±{limit:g} degrees")
+
     def to_native(self, pan: float, tilt: float, zoom: float) -> tuple[float, float, float]:
         """Native (pan°, tilt°, zoom×) of a reported reading."""
         if self.space == "degrees":

@@ -18,8 +18,10 @@ pixel to the new one by the rotation-only homography H = K_new · R · K_ref⁻�
    Lucas-Kanade from where R puts them, kept when tracked back to within 0.1 px (keypoints
    are only as precise as their pyramid level: this takes the error on the real photo from
    ~0.01° to ~0.001°), and step 4 again on those, twice, the second time with an inlier
-   threshold of 5x their median error; the covariance s²·(JᵀJ)⁻¹ (s² the residual
-   variance) gives the per-axis sigma.
+   threshold of 5x their median error. The per-axis sigma is the larger of the fit's
+   (s²·(JᵀJ)⁻¹, s² the residual variance) and a delete-a-block jackknife over a 4 x 3 grid
+   of the image (errors that differ between parts of the picture; on the demo's aliased
+   skyline it still reads up to 2x under the roll error).
 
 The estimate is refused (ok=False, r all NaN) rather than wrong. Reasons: "low texture"
 (fog, a covered lens: the Laplacian's std under LOW_TEXTURE), "too few features", "too few
@@ -275,6 +277,27 @@ def _track(
     return fwd.reshape(-1, 2).astype(np.float64), ok
 
 
+def _jackknife(
+    r: np.ndarray, a: np.ndarray, b: np.ndarray, f: np.ndarray, q: np.ndarray, shape: tuple
+) -> np.ndarray:
+    """Delete-a-block jackknife sigma (degrees, camera axes) over a 4 x 3 grid of the new
+    image: a part of the picture that pulls the fit its own way (a skyline's staircase, a
+    moving machine under the threshold) shows here, not in the Jacobian's sigma."""
+    h, w = shape[:2]
+    block = (q[:, 1] * 3 // h).astype(int) * 4 + (q[:, 0] * 4 // w).astype(int)
+    angles = []
+    for c in np.unique(block):
+        keep = block != c
+        if keep.sum() < 10:
+            continue
+        ri, _, _ = refine(r, a[keep], b[keep], f)
+        angles.append(Rotation.from_matrix(ri @ r.T).as_rotvec(degrees=True))
+    if len(angles) < 3:
+        return np.zeros(3)
+    x = np.array(angles)
+    return np.sqrt((len(x) - 1) / len(x) * ((x - x.mean(0)) ** 2).sum(0))
+
+
 def estimate_rotation(
     ref: np.ndarray,
     new: np.ndarray,
@@ -343,7 +366,9 @@ def estimate_rotation(
         r, res, cov = refine(r, a[inl], b[inl], f)
         thr_px = float(np.clip(5.0 * np.median(np.linalg.norm(res, axis=1)), 0.3, RANSAC_PX))
     rms = float(np.sqrt((res**2).sum(1).mean()))
-    sig = tuple(float(math.degrees(math.sqrt(max(c, 0.0)))) for c in np.diag(cov))
+    sig_fit = np.degrees(np.sqrt(np.maximum(np.diag(cov), 0.0)))
+    sig_jk = _jackknife(r, a[inl], b[inl], f, q[inl], g_new.shape)
+    sig = tuple(float(x) for x in np.maximum(sig_fit, sig_jk))
     hull = cv2.convexHull(q[inl].astype(np.float32))
     spread = float(cv2.contourArea(hull)) / float(g_new.shape[0] * g_new.shape[1])
     if spread < MIN_SPREAD:

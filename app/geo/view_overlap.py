@@ -9,8 +9,14 @@ from app.geo.camera import CameraModel
 
 
 def overlap(a: CameraModel, b: CameraModel, grid: int = 12) -> float:
-    """The fraction (0..1) of `b`'s picture, sampled on a grid x grid lattice of pixels,
-    whose rays fall inside `a`'s picture (both at the same place: rotation and zoom only)."""
+    """How much two views of one camera show the same: the smaller of the fractions of each
+    picture (sampled on a grid x grid lattice) that the other sees (a zoomed view inside a
+    wide one overlaps it by the zoomed view's share of the wide one)."""
+    return min(_seen(a, b, grid), _seen(b, a, grid))
+
+
+def _seen(a: CameraModel, b: CameraModel, grid: int) -> float:
+    """The fraction of `b`'s picture whose rays fall inside `a`'s picture."""
     us = (np.arange(grid) + 0.5) * b.width / grid - 0.5
     vs = (np.arange(grid) + 0.5) * b.height / grid - 0.5
     uu, vv = np.meshgrid(us, vs)

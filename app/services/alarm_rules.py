@@ -23,7 +23,7 @@ from app.db.frame_models import Frame
 from app.db.models import Mine
 from app.rules import incidents as incident_rule
 from app.rules.episodes import Decision, Episode, Settings, TrackState, decide, fold, timed_out
-from app.rules.kinds import AlarmStatus
+from app.rules.kinds import AlarmKind, AlarmStatus
 from app.services import incidents
 from app.services.announce import Change, Snapshot, alarm_changed, snapshot
 from app.services.detections import DetRow, link_streak
@@ -156,7 +156,14 @@ def end_stale(session: Session, now: datetime, timeout_s: float) -> int:
     _SWEPT["at"] = time.monotonic()
     cutoff = now - timedelta(seconds=timeout_s)
     stale = list(
-        session.scalars(select(Alarm).where(Alarm.ended_at.is_(None), Alarm.last_seen_at < cutoff))
+        session.scalars(
+            select(Alarm).where(
+                Alarm.ended_at.is_(None),
+                Alarm.last_seen_at < cutoff,
+                # a camera_fault lasts until the camera checks say it is over
+                Alarm.kind != AlarmKind.CAMERA_FAULT.value,
+            )
+        )
     )
     for a in stale:
         gone = timed_out(a.last_seen_at, now, timeout_s)

@@ -42,7 +42,7 @@ def newest_still(session: Session, camera_id: int, now: datetime) -> Frame | Non
             Frame.moving.is_(False),
             Frame.captured_at <= now + timedelta(minutes=5),
         )
-        .order_by(Frame.captured_at.desc())
+        .order_by(Frame.captured_at.desc(), Frame.created_at.desc())
         .limit(1)
     )
 
@@ -119,10 +119,16 @@ def _pose_by_skyline(
     model = model_at(cam, cal, frame.pan, frame.tilt, frame.zoom)
     if model is None:
         return {"pose_method": "skyline", "pose_ok": False, "pose_reason": "PTZ outside the model"}
-    predicted = np.array(skyline(site_for(session, cam, cal), model, columns=128), float)
+    columns = max(64, cam.image_width // 4)
+    predicted = np.array(
+        skyline(site_for(session, cam, cal), model, columns=columns, steps=14), float
+    )
     if len(predicted) < 16:
         return {"pose_method": "skyline", "pose_ok": False, "pose_reason": "no skyline in view"}
-    off = skyline_match.match_skyline(skyline_match.sky_edge(img), predicted, model.k)
+    # about the true vertical: the believed pose's rotation (its roll and lean)
+    off = skyline_match.match_skyline(
+        skyline_match.sky_edge(img), predicted, model.k, r_world=model.r
+    )
     if off is None:
         return {"pose_method": "skyline", "pose_ok": False, "pose_reason": "no clear sky edge"}
     return {
@@ -191,7 +197,7 @@ def run_check(session: Session, camera_id: int, now: datetime | None = None) -> 
         rng = median_range(session, cam, cal, frame, now)
         if rng is not None:
             dep = max(0.5, -to_models(cal)[1].angles(frame.pan, frame.tilt)[1]) if cal else 5.0
-            check.error_m = float(
+            check.error_m = _f(
                 pose_error.metres_at(
                     pose_error.PoseError(
                         check.pan_error_deg or 0.0,

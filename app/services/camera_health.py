@@ -26,6 +26,7 @@ from app.services.cameras import get_camera
 from app.services.views import camera_position
 
 OBSCURED_CHECKS = 2  # consecutive obscured checks before camera.obscured
+CLEAR = 0.8  # a drift ends after K checks at most this share of the threshold
 
 
 @dataclass(frozen=True)
@@ -43,34 +44,48 @@ class Policy:
         return Policy(s.drift_threshold_deg, s.drift_checks, s.check_every_s, s.camera_offline_s)
 
 
+def distinct(checks: list[CameraCheck]) -> list[CameraCheck]:
+    """The newest check of each frame, newest first (a frame checked twice counts once)."""
+    seen: set[str] = set()
+    out = []
+    for c in checks:
+        if c.frame_id not in seen:
+            seen.add(c.frame_id)
+            out.append(c)
+    return out
+
+
 def drift_of(
     checks: list[CameraCheck], p: Policy, version: int | None = None
 ) -> tuple[bool | None, float | None]:
-    """(drifted?, its error) from the newest measured checks of a calibration version (the
-    newest check's when not given): True when the last K all exceed the threshold, False
-    when the newest is under it, None when too few were measured to say."""
+    """(drifted?, the newest error) from the measured checks of distinct frames of one
+    calibration version (the newest check's when not given): True when the last K all exceed
+    the threshold, False when the last K are all at most CLEAR × the threshold (hysteresis:
+    an error hovering at the threshold does not flap), None when it cannot be said."""
     if not checks:
         return None, None
     if version is None:
         version = checks[0].calibration_version
     measured = [
-        m for c in checks if c.calibration_version == version and (m := magnitude(c)) is not None
+        m
+        for c in distinct(checks)
+        if c.calibration_version == version and (m := magnitude(c)) is not None
     ]
     if not measured:
         return None, None
-    if measured[0] <= p.threshold_deg:
-        return False, measured[0]
-    if len(measured) >= p.checks and all(m > p.threshold_deg for m in measured[: p.checks]):
+    last = measured[: p.checks]
+    if len(last) == p.checks and all(m > p.threshold_deg for m in last):
         return True, measured[0]
+    if len(last) == p.checks and all(m <= CLEAR * p.threshold_deg for m in last):
+        return False, measured[0]
     return None, measured[0]
 
 
 def obscured_of(checks: list[CameraCheck]) -> str | None:
-    """The fault verdict when the last checks all saw an obscured or changed picture."""
-    if len(checks) < OBSCURED_CHECKS:
-        return None
-    last = checks[:OBSCURED_CHECKS]
-    if all(c.verdict != "ok" for c in last):
+    """The fault verdict when the last checks of distinct frames all saw an obscured or
+    changed picture."""
+    last = distinct(checks)[:OBSCURED_CHECKS]
+    if len(last) == OBSCURED_CHECKS and all(c.verdict != "ok" for c in last):
         return last[0].verdict
     return None
 
@@ -124,15 +139,16 @@ def _fault(session: Session, cam: Camera, now: datetime, why: str) -> None:
     alarm_changed(session, a, Change.RAISED, details={"reason": why})
 
 
-def recover(session: Session, cam: Camera, now: datetime) -> None:
-    """End the camera_fault alarm (its workflow state is kept)."""
+def recover(session: Session, cam: Camera, now: datetime) -> bool:
+    """End the camera_fault alarm (its workflow state is kept); whether there was one."""
     a = open_fault(session, cam.id)
     if a is None:
-        return
+        return False
     a.ended_at = now
     a.last_seen_at = now
     a.end_reason = EndReason.RECOVERED.value
     alarm_changed(session, a, Change.ENDED, details={"reason": EndReason.RECOVERED.value})
+    return True
 
 
 def evaluate(session: Session, cam: Camera, p: Policy, now: datetime | None = None) -> list[str]:
@@ -140,6 +156,15 @@ def evaluate(session: Session, cam: Camera, p: Policy, now: datetime | None = No
     now = now or datetime.now(UTC)
     checks = recent(session, cam.id, max(p.checks, OBSCURED_CHECKS) * 4)
     sent: list[str] = []
+    if not checks:
+        return sent
+    events.publish(
+        session,
+        EventType.CAMERA_CHECKED.value,
+        {"camera_id": cam.id, **check_out(checks[0], iso=True)},
+    )
+    if any(c.frame_id == checks[0].frame_id for c in checks[1:]):
+        return sent  # the same frame again: nothing new to decide
     cal = active_calibration(session, cam.id)
     drifted, err = drift_of(checks, p, cal.version if cal else None)
     was_drifted = cam.pose_error_deg is not None
@@ -158,33 +183,18 @@ def evaluate(session: Session, cam: Camera, p: Policy, now: datetime | None = No
     elif drifted is False and was_drifted:
         cam.pose_error_deg = None
     bad = obscured_of(checks)
-    was_bad = _was_obscured(session, cam.id)
-    if bad and not was_bad:
+    if bad and obscured_of(checks[1:]) is None:  # it became obscured with this check
         announce_camera(
             session, cam, EventType.CAMERA_OBSCURED, camera_body(cam, checks[0], verdict=bad)
         )
         sent.append(EventType.CAMERA_OBSCURED.value)
     faulty = cam.pose_error_deg is not None or bad is not None
-    fault = open_fault(session, cam.id)
     if faulty:
         _fault(session, cam, now, "drifted" if cam.pose_error_deg is not None else bad or "")
-    elif fault is not None and (checks and checks[0].verdict == "ok"):
-        recover(session, cam, now)
+    elif checks[0].verdict == "ok" and recover(session, cam, now):
         announce_camera(session, cam, EventType.CAMERA_RECOVERED, camera_body(cam, checks[0]))
         sent.append(EventType.CAMERA_RECOVERED.value)
-    if checks:
-        events.publish(
-            session,
-            EventType.CAMERA_CHECKED.value,
-            {"camera_id": cam.id, **check_out(checks[0], iso=True)},
-        )
     return sent
-
-
-def _was_obscured(session: Session, camera_id: int) -> bool:
-    """Whether camera.obscured was already announced for the current fault."""
-    a = open_fault(session, camera_id)
-    return a is not None
 
 
 def check_out(c: CameraCheck, iso: bool = False) -> dict[str, Any]:
@@ -226,7 +236,7 @@ def pose_health(session: Session, camera_id: int, p: Policy, limit: int = 200) -
     cal = active_calibration(session, camera_id)
     version = cal.version if cal else None
     measured = [c for c in checks if magnitude(c) is not None]
-    drifted, err = drift_of(checks, p, version)
+    _, err = drift_of(checks, p, version)
     return {
         "camera_id": camera_id,
         "threshold_deg": p.threshold_deg,
@@ -236,7 +246,7 @@ def pose_health(session: Session, camera_id: int, p: Policy, limit: int = 200) -
         "latest": check_out(measured[0]) if measured else None,
         "history": [check_out(c) for c in checks],
         "reference_views": len(_refs(session, camera_id)),
-        "state": "drifted" if drifted else ("ok" if drifted is False else "unknown"),
+        "state": _pose_state(cam, err, p),
         "latest_error_deg": err,
     }
 
@@ -300,3 +310,12 @@ def health(session: Session, cam: Camera, p: Policy, now: datetime | None = None
 def every_health(session: Session, p: Policy) -> list[dict[str, Any]]:
     """The health of every camera, by id."""
     return [health(session, c, p) for c in session.scalars(select(Camera).order_by(Camera.id))]
+
+
+def _pose_state(cam: Camera, err: float | None, p: Policy) -> str:
+    """drifted (announced), ok (the newest measurement under the threshold), or unknown."""
+    if cam.pose_error_deg is not None:
+        return "drifted"
+    if err is not None and err <= p.threshold_deg:
+        return "ok"
+    return "unknown" if err is None else "above_threshold"

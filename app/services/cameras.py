@@ -84,6 +84,17 @@ def create_camera(session: Session, data: dict[str, Any], actor: str) -> Camera:
     return cam
 
 
+def lock_camera(session: Session, camera_id: int) -> Camera | None:
+    """The camera's row, locked until the transaction ends (PostgreSQL; SQLite writes one
+    transaction at a time anyway), its attributes read afresh."""
+    return session.scalars(
+        select(Camera)
+        .where(Camera.id == camera_id)
+        .with_for_update()
+        .execution_options(populate_existing=True)
+    ).one_or_none()
+
+
 def get_camera(session: Session, camera_id: int) -> Camera:
     """One camera or NotFoundError."""
     return get_or_404(session, Camera, camera_id, "camera")

@@ -18,6 +18,7 @@ from app.db.models import Camera
 from app.db.pose_models import CameraCheck
 from app.services.camera_checks import run_check
 from app.services.camera_health import Policy, evaluate
+from app.services.cameras import lock_camera
 from app.services.pose_correction import accept, confident
 
 log = logging.getLogger(__name__)
@@ -26,9 +27,11 @@ log = logging.getLogger(__name__)
 def claim(session: Session, now: datetime, every_s: float) -> list[int]:
     """Cameras due for a check (a still frame since their last one), claimed for this run."""
     due = session.execute(
-        select(Camera.id, Camera.checked_at).where(
+        select(Camera.id, Camera.checked_at)
+        .where(
             or_(Camera.checked_at.is_(None), Camera.checked_at < now - timedelta(seconds=every_s))
         )
+        .order_by(Camera.id)
     ).all()
     out = []
     for cid, prev in due:
@@ -39,6 +42,7 @@ def claim(session: Session, now: datetime, every_s: float) -> list[int]:
             continue
         same = Camera.checked_at.is_(None) if prev is None else Camera.checked_at == prev
         res = session.execute(update(Camera).where(Camera.id == cid, same).values(checked_at=now))
+        session.commit()  # one row at a time: two claimers never wait on each other's rows
         if res.rowcount == 1:  # type: ignore[attr-defined]
             out.append(cid)
     session.commit()
@@ -49,14 +53,17 @@ def check_camera(
     session: Session, camera_id: int, policy: Policy, auto_correct: bool = False
 ) -> tuple[CameraCheck | None, list[str]]:
     """Check one camera now and apply the result (the caller commits)."""
-    check = run_check(session, camera_id)
-    cam = session.get(Camera, camera_id)
-    if check is None or cam is None:
+    check = run_check(session, camera_id)  # the slow part, before any lock
+    if check is None:
+        return check, []
+    # one evaluation at a time per camera (a check on demand beside the background one, or
+    # two processes): the second sees the first's state, so nothing is announced twice
+    cam = lock_camera(session, camera_id)
+    if cam is None:
         return check, []
     sent = evaluate(session, cam, policy)
     if auto_correct and cam.pose_error_deg is not None and confident(check, policy.threshold_deg):
         accept(session, camera_id, "system (auto-correct)", check.id)
-        sent.append("calibration.corrected")
     return check, sent
 
 

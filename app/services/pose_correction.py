@@ -17,7 +17,7 @@ from app.services import camera_json
 from app.services.calibrations import active_calibration, add_calibration, to_models
 from app.services.camera_checks import recent
 from app.services.camera_health import announce_camera, camera_body, obscured_of, recover
-from app.services.cameras import get_camera
+from app.services.cameras import get_camera, lock_camera
 
 CONFIDENT_INLIERS = 100  # an automatic correction needs this many inliers
 CONFIDENT_SIGMA = 0.3  # and a sigma under this share of the threshold
@@ -61,7 +61,10 @@ def accept(
     """A new active calibration version with the measured error taken out of the mount."""
     from app.geo import pose_error
 
-    cam = get_camera(session, camera_id)
+    get_camera(session, camera_id)
+    # one correction at a time per camera (an admin and the auto-correction at once)
+    cam = lock_camera(session, camera_id)
+    assert cam is not None
     cal = active_calibration(session, camera_id)
     if cal is None:
         raise ConflictError(f"camera {camera_id} has no calibration")
@@ -88,12 +91,9 @@ def accept(
         "accepted_by": actor,
     }
     new = add_calibration(session, camera_id, data, actor, "registration", provenance)
-    was = cam.pose_error_deg
     cam.pose_error_deg = None
-    if was is not None:
-        now = datetime.now(UTC)
-        if obscured_of(recent(session, camera_id, 4)) is None:
-            recover(session, cam, now)
+    still_bad = obscured_of(recent(session, camera_id, 4)) is not None
+    if not still_bad and recover(session, cam, datetime.now(UTC)):
         announce_camera(
             session,
             cam,

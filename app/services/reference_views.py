@@ -3,6 +3,8 @@ of the same view are registered against to measure the camera's pose error."""
 
 from __future__ import annotations
 
+import logging
+from datetime import UTC, datetime, timedelta
 from typing import Any
 
 import numpy as np
@@ -20,16 +22,21 @@ from app.geo.view_overlap import overlap
 from app.services.calibrations import active_calibration, to_models
 from app.services.cameras import get_camera
 
+log = logging.getLogger(__name__)
 MIN_OVERLAP = 0.5  # a frame is "within the same view" as a reference it overlaps this much
+# a frame taken longer than this before the calibration (a queue flushed late) is not a
+# picture of the calibrated pose
+BEFORE_CALIBRATION = timedelta(hours=2)
 MAX_AUTO = 50  # automatic reference views kept per calibration version (one per preset)
 
 
 def model_at(cam: Camera, cal: CameraCalibration, pan: float, tilt: float, zoom: float) -> Any:
-    """The camera model of a calibration at a PTZ (None when the PTZ is outside it)."""
-    intr, mount = to_models(cal)
+    """The camera model of a calibration at a PTZ (None when the PTZ is outside it or the
+    version cannot be read)."""
     try:
+        intr, mount = to_models(cal)
         return CameraModel.at_ptz(intr, mount, pan, tilt, zoom, cam.image_width, cam.image_height)
-    except GeoError:
+    except (GeoError, ConflictError):
         return None
 
 
@@ -41,9 +48,7 @@ def best_reference(
     if here is None:
         return None
     best: tuple[ReferenceView, float] | None = None
-    for ref in session.scalars(
-        select(ReferenceView).where(ReferenceView.calibration_id == cal.id)
-    ):
+    for ref in session.scalars(select(ReferenceView).where(ReferenceView.calibration_id == cal.id)):
         there = model_at(cam, cal, ref.pan, ref.tilt, ref.zoom)
         if there is None:
             continue
@@ -53,9 +58,7 @@ def best_reference(
     return best
 
 
-def _from_frame(
-    cal: CameraCalibration, frame: Frame, source: str, actor: str
-) -> ReferenceView:
+def _from_frame(cal: CameraCalibration, frame: Frame, source: str, actor: str) -> ReferenceView:
     """A reference view copied from a stored frame."""
     return ReferenceView(
         camera_id=frame.camera_id,
@@ -76,8 +79,24 @@ def _from_frame(
 def auto_capture(
     session: Session, cam: Camera, cal: CameraCalibration, frame: Frame, img: np.ndarray
 ) -> ReferenceView | None:
-    """The first still frame of a view after a calibration becomes its reference view."""
-    if best_reference(session, cam, cal, frame.pan, frame.tilt, frame.zoom) is not None:
+    """The first still frame of a view after a calibration becomes its reference view, if
+    its picture is healthy and it was not taken long before the calibration or in the future.
+    Never fails the upload: a problem here only means no reference view this time."""
+    try:
+        return _auto(session, cam, cal, frame, img)
+    except Exception:  # the frame is stored either way
+        log.exception("automatic reference view of frame %s failed", frame.id)
+        return None
+
+
+def _auto(
+    session: Session, cam: Camera, cal: CameraCalibration, frame: Frame, img: np.ndarray
+) -> ReferenceView | None:
+    """auto_capture's work."""
+    from app.geo.image_health import measure
+
+    now = datetime.now(UTC)
+    if not cal.created_at - BEFORE_CALIBRATION <= frame.captured_at <= now + timedelta(seconds=5):
         return None
     n = len(
         session.scalars(
@@ -87,6 +106,10 @@ def auto_capture(
         ).all()
     )
     if n >= MAX_AUTO or model_at(cam, cal, frame.pan, frame.tilt, frame.zoom) is None:
+        return None
+    if best_reference(session, cam, cal, frame.pan, frame.tilt, frame.zoom) is not None:
+        return None
+    if measure(img).verdict != "ok":  # never a dark, foggy or blurred reference
         return None
     ref = _from_frame(cal, frame, "auto", "system")
     session.add(ref)
@@ -112,7 +135,9 @@ def capture(
             raise ConflictError(f"frame {frame_id} was taken while the head was moving")
     else:
         frame = session.scalar(
-            q.where(Frame.moving.is_(False)).order_by(Frame.captured_at.desc()).limit(1)
+            q.where(Frame.moving.is_(False))
+            .order_by(Frame.captured_at.desc(), Frame.created_at.desc())
+            .limit(1)
         )
         if frame is None:
             raise ConflictError(f"camera {camera_id} has no still frame yet")

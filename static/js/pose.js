@@ -181,9 +181,11 @@ export function showPose(id, { force = false } = {}) {
 }
 
 function say(text, error = false) {
-  const b = box();
-  b.querySelector("#pose-msg").textContent = error ? "" : text;
-  b.querySelector("#pose-error").textContent = error ? text : "";
+  const msg = box()?.querySelector("#pose-msg");
+  const err = box()?.querySelector("#pose-error");
+  if (msg) msg.textContent = error ? "" : text;
+  if (err) err.textContent = error ? text : "";
+  else if (error) console.warn(text); // the panel shows its own load error instead
 }
 
 // run an action with the panel's buttons disabled; its outcome in the panel

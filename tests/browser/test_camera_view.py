@@ -91,6 +91,8 @@ class Feed:
             self.errors.append(r.text)
             return
         fid = r.json()["frame_id"]
+        with self.lock:  # known before the browser can be told of it (camera.frame)
+            self.frames[cid][fid] = t
         body = {
             "camera_id": cid,
             "captured_at": t.isoformat(),
@@ -101,8 +103,6 @@ class Feed:
         r = c.post("/api/v1/detections", headers=ADMIN, json=body)
         if r.status_code != 201 or r.json()["detections"][0]["status"] != "located":
             self.errors.append(r.text)
-        with self.lock:
-            self.frames[cid][fid] = t
 
     def run(self) -> None:
         """A new frame every 200 ms until stopped."""

@@ -4,8 +4,10 @@
 The truth is always computed here, apart from the code under test: warps are built with
 cv2.Rodrigues and K·R·K⁻¹, errors read from the skew part of R_est·R_trueᵀ and its trace
 angle, and the demo's true camera is the renderer's own CameraModel of the true mount.
-Measured (OpenCV 5.1, ORB): real photo 0.0001-0.0023° per axis for 0.1-3°; demo frames
-(scale 2) pan/tilt ≤ 0.0005°, roll ≤ 0.011° (the renderer's half-resolution sampling).
+Measured (OpenCV 5.1, ORB): real photo ≤ 0.0015° per axis for 0.1-3°; demo frames with
+the issue's (0.3, −0.2, 0.1): pan/tilt ≤ 0.002°, roll 0.0004° (Tower A), 0.013-0.014°
+(Tower B: its skyline, point-sampled at half resolution by the renderer, is a staircase
+pinned to the pixel grid that the tracked corners follow; it is the roll that suffers).
 """
 
 from __future__ import annotations

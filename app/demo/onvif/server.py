@@ -18,6 +18,7 @@ import xml.etree.ElementTree as ET
 from datetime import UTC, datetime, timedelta
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from types import TracebackType
+from xml.parsers import expat
 
 from app.demo.onvif import answers as ans
 from app.demo.onvif.head import Ranges, SimulatedHead
@@ -42,11 +43,13 @@ class _Handler(BaseHTTPRequestHandler):
     def setup(self) -> None:
         """Track the connection so stop() can close it."""
         super().setup()
-        self.server.camera.connections.add(self.connection)
+        with self.server.camera.lock:
+            self.server.camera.connections.add(self.connection)
 
     def finish(self) -> None:
         """Forget the connection."""
-        self.server.camera.connections.discard(self.connection)
+        with self.server.camera.lock:
+            self.server.camera.connections.discard(self.connection)
         super().finish()
 
     def _send(self, status: int, body: bytes = b"", close: bool = False) -> None:
@@ -93,6 +96,24 @@ class _HTTP(ThreadingHTTPServer):
     camera: OnvifServer
 
 
+def _has_dtd(body: bytes) -> bool:
+    """Whether the body declares a DTD or an entity in any encoding (expat reads the
+    declaration itself, so a UTF-16 body cannot hide one from a byte search)."""
+    found = False
+
+    def stop(*_: object) -> None:
+        nonlocal found
+        found = True
+        raise ValueError("DTD")
+
+    p = expat.ParserCreate()
+    p.StartDoctypeDeclHandler = stop
+    p.EntityDeclHandler = stop
+    with contextlib.suppress(ValueError, expat.ExpatError):
+        p.Parse(body, True)
+    return found
+
+
 class OnvifServer:
     """`OnvifServer(head, username, password)`: an ONVIF PTZ camera for `head` on
     http://127.0.0.1:PORT (port 0: a free one); `ranges` are the declared absolute ranges
@@ -115,6 +136,7 @@ class OnvifServer:
         self.clock_offset_s = clock_offset_s
         self.nonces = NonceCache()
         self.connections: set[socket.socket] = set()
+        self.lock = threading.Lock()  # guards `connections` (handler threads add and remove)
         self._http = _HTTP((host, port), _Handler)
         self._http.camera = self
         self.host, self.port = host, int(self._http.server_address[1])
@@ -127,8 +149,7 @@ class OnvifServer:
 
     def answer(self, body: bytes, base: str) -> bytes:
         """The SOAP answer to a request body (raises SoapFaultError)."""
-        low = body.lower()
-        if b"<!doctype" in low or b"<!entity" in low:
+        if _has_dtd(body):
             raise sender("ter:WellFormed", "DTDs and entities are refused")
         try:
             root = ET.fromstring(body)  # noqa: S314 (no DTD: refused above)
@@ -172,7 +193,9 @@ class OnvifServer:
             self._http.shutdown()
             self._thread.join(5)
             self._thread = None
-        for conn in list(self.connections):
+        with self.lock:
+            conns = list(self.connections)
+        for conn in conns:
             with contextlib.suppress(OSError):
                 conn.shutdown(socket.SHUT_RDWR)
         self._http.server_close()
