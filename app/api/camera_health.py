@@ -21,6 +21,7 @@ from app.services import reference_views as ref_service
 from app.services.camera_health import Policy, check_out, every_health, health, pose_health
 from app.services.cameras import get_camera
 from app.services.checker import check_camera
+from app.services.pose_correction import accept
 
 router = APIRouter(prefix="/cameras", tags=["camera health"])
 FrameIdStr = Annotated[str, Field(pattern=r"^[0-9a-f]{32}$")]
@@ -183,8 +184,6 @@ def check_now(
 def accept_correction(camera_id: Id, body: AcceptIn, db: DB, who: Admin) -> dict[str, Any]:
     """Take the measured pose error out of the mount: a new calibration version (method
     `registration`, provenance the check, frame, reference view and fit)."""
-    from app.services.pose_correction import accept
-
     cal = accept(db, camera_id, who.actor, body.check_id)  # type: ignore[attr-defined]
     db.commit()
     return cal_service.answer(cal)

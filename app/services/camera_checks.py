@@ -18,6 +18,7 @@ from app.db.detection_models import Detection
 from app.db.frame_models import Frame
 from app.db.models import Camera, CameraCalibration
 from app.db.pose_models import CameraCheck, ReferenceView
+from app.geo import image_health, pose_error, registration, skyline_match
 from app.geo.overlay import skyline
 from app.services.calibrations import active_calibration, to_models
 from app.services.reference_views import best_reference, model_at
@@ -80,8 +81,6 @@ def _pose_by_registration(
     cam: Camera, cal: CameraCalibration, ref: ReferenceView, frame: Frame, img: np.ndarray
 ) -> dict[str, Any]:
     """The pose error of a frame against a reference view (degrees), or why there is none."""
-    from app.geo import pose_error, registration
-
     ref_img = _bgr(ref.jpeg)
     a = model_at(cam, cal, ref.pan, ref.tilt, ref.zoom)
     b = model_at(cam, cal, frame.pan, frame.tilt, frame.zoom)
@@ -114,8 +113,6 @@ def _pose_by_skyline(
     session: Session, cam: Camera, cal: CameraCalibration, frame: Frame, img: np.ndarray
 ) -> dict[str, Any]:
     """The azimuth and tilt error from the DEM skyline against the picture's sky edge."""
-    from app.geo import skyline_match
-
     model = model_at(cam, cal, frame.pan, frame.tilt, frame.zoom)
     if model is None:
         return {"pose_method": "skyline", "pose_ok": False, "pose_reason": "PTZ outside the model"}
@@ -156,8 +153,6 @@ def magnitude(c: CameraCheck) -> float | None:
 
 def run_check(session: Session, camera_id: int, now: datetime | None = None) -> CameraCheck | None:
     """Check the camera's newest still frame (None when it has none); the row is added."""
-    from app.geo import image_health, pose_error
-
     now = now or datetime.now(UTC)
     cam = session.get(Camera, camera_id)
     if cam is None:

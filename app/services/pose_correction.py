@@ -12,6 +12,7 @@ from sqlalchemy.orm import Session
 from app.db.models import Camera, CameraCalibration
 from app.db.pose_models import CameraCheck
 from app.errors import ConflictError, NotFoundError
+from app.geo import pose_error
 from app.rules.kinds import EventType
 from app.services import camera_json
 from app.services.calibrations import active_calibration, add_calibration, to_models
@@ -59,8 +60,6 @@ def accept(
     session: Session, camera_id: int, actor: str, check_id: int | None = None
 ) -> CameraCalibration:
     """A new active calibration version with the measured error taken out of the mount."""
-    from app.geo import pose_error
-
     get_camera(session, camera_id)
     # one correction at a time per camera (an admin and the auto-correction at once)
     cam = lock_camera(session, camera_id)

@@ -18,6 +18,7 @@ from app.db.pose_models import ReferenceView
 from app.errors import ConflictError, NotFoundError
 from app.geo.camera import CameraModel
 from app.geo.errors import GeoError
+from app.geo.image_health import measure
 from app.geo.view_overlap import overlap
 from app.services.calibrations import active_calibration, to_models
 from app.services.cameras import get_camera
@@ -93,8 +94,6 @@ def _auto(
     session: Session, cam: Camera, cal: CameraCalibration, frame: Frame, img: np.ndarray
 ) -> ReferenceView | None:
     """auto_capture's work."""
-    from app.geo.image_health import measure
-
     now = datetime.now(UTC)
     if not cal.created_at - BEFORE_CALIBRATION <= frame.captured_at <= now + timedelta(seconds=5):
         return None
