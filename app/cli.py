@@ -376,9 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument(
         "--drift-after", type=float, default=300.0, help="script seconds before the drift"
     )
-    d.add_argument(
-        "--check-every", type=float, default=60.0, help="seconds between camera checks"
-    )
+    d.add_argument("--check-every", type=float, default=60.0, help="seconds between camera checks")
     d.set_defaults(func=cmd_demo)
     t = sub.add_parser(
         "detect",

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any
+from typing import Annotated, Any
 
 from fastapi import APIRouter
 from fastapi.responses import Response
@@ -15,6 +15,19 @@ from app.api.schemas import In, ListOf, Out
 from app.services import cameras as camera_service
 
 router = APIRouter(prefix="/cameras", tags=["cameras"])
+# a live source: an MJPEG-over-HTTP or RTSP URL the server opens while someone watches
+LiveUrl = Annotated[
+    str,
+    Field(
+        min_length=8,
+        max_length=2000,
+        pattern=r"^(https?|rtsps?)://[^\s]+$",
+        description="http(s):// MJPEG or rtsp(s):// source; its credentials are never answered",
+    ),
+]
+LIVE_FPS = Field(ge=0.2, le=30, description="frames per second sent to viewers at most")
+LIVE_WIDTH = Field(ge=160, le=3840, description="picture width sent to viewers at most (px)")
+LIVE_KBPS = Field(ge=50, le=100000, description="bit rate sent to each viewer at most (kbit/s)")
 
 
 class CameraIn(In):
@@ -30,6 +43,10 @@ class CameraIn(In):
     dem_id: DbId
     mine_ids: list[DbId] = Field(default_factory=list, max_length=1000)
     max_range_m: float = Field(default=20000.0, ge=100, le=100000)
+    live_url: LiveUrl | None = None
+    live_max_fps: Annotated[float, LIVE_FPS] = 5.0
+    live_max_width: Annotated[int, LIVE_WIDTH] = 1280
+    live_max_kbps: Annotated[int, LIVE_KBPS] = 4000
 
 
 class CameraPatch(In):
@@ -45,6 +62,10 @@ class CameraPatch(In):
     dem_id: DbId | None = None
     mine_ids: list[DbId] | None = Field(default=None, max_length=1000)
     max_range_m: float | None = Field(default=None, ge=100, le=100000)
+    live_url: LiveUrl | None = Field(default=None, description="null removes the live source")
+    live_max_fps: Annotated[float, LIVE_FPS] | None = None
+    live_max_width: Annotated[int, LIVE_WIDTH] | None = None
+    live_max_kbps: Annotated[int, LIVE_KBPS] | None = None
 
 
 class CameraOut(Out):
@@ -63,6 +84,10 @@ class CameraOut(Out):
     dem_id: int
     mine_ids: list[int]
     max_range_m: float
+    live_source: str | None = Field(description="the live source without its credentials")
+    live_max_fps: float
+    live_max_width: int
+    live_max_kbps: int
     last_activity_at: datetime | None = Field(description="when it last sent a frame or detections")
     created_at: datetime
     updated_at: datetime

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from datetime import date, datetime
 from typing import Any
+from urllib.parse import urlsplit, urlunsplit
 
 from sqlalchemy import (
     JSON,
@@ -199,6 +200,19 @@ class SiteTransformation(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
 
 
+def redact_url(url: str | None) -> str | None:
+    """A source URL without its user name, password and query (for answers and the audit)."""
+    if not url:
+        return None
+    parts = urlsplit(url)
+    host = parts.hostname or ""
+    if parts.port:
+        host = f"{host}:{parts.port}"
+    if parts.username or parts.password:
+        host = f"***@{host}"
+    return urlunsplit((parts.scheme, host, parts.path, "", ""))
+
+
 class Camera(Base):
     """A PTZ camera on a tower or hill top."""
 
@@ -221,6 +235,15 @@ class Camera(Base):
     # the measured pose error (degrees) while it exceeds the threshold: positions get a wider
     # sigma until the calibration is corrected; None when the pose is trusted
     pose_error_deg: Mapped[float | None] = mapped_column(Float)
+    # live video (app/services/live.py): the source the server opens while someone watches
+    # (http(s) MJPEG or rtsp(s); may hold credentials: never answered whole) and its caps
+    live_url: Mapped[str | None] = mapped_column(String(2000))
+    live_max_fps: Mapped[float] = mapped_column(Float, default=5.0, server_default="5.0")
+    live_max_width: Mapped[int] = mapped_column(Integer, default=1280, server_default="1280")
+    live_max_kbps: Mapped[int] = mapped_column(Integer, default=4000, server_default="4000")
+    # the patrol the detector side runs: {"presets": [{name, pan, tilt, zoom, dwell_s}],
+    # "resume_after_s": s, "enabled": bool} (app/services/patrols.py); None: no patrol
+    patrol: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow, onupdate=utcnow)
 
@@ -230,6 +253,11 @@ class Camera(Base):
     def mine_ids(self) -> list[int]:
         """Ids of the monitored mines, sorted."""
         return sorted(m.id for m in self.mines)
+
+    @property
+    def live_source(self) -> str | None:
+        """The live source URL without its credentials."""
+        return redact_url(self.live_url)
 
     @property
     def effective_height_m(self) -> float:
@@ -266,6 +294,7 @@ class CameraCalibration(Base):
 
 
 from app.db import alarm_models as _alarm_models  # noqa: E402,F401  (registers the tables)
+from app.db import command_models as _command_models  # noqa: E402,F401
 from app.db import detection_models as _detection_models  # noqa: E402,F401
 from app.db import event_models as _event_models  # noqa: E402,F401
 from app.db import frame_models as _frame_models  # noqa: E402,F401

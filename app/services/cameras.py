@@ -11,7 +11,7 @@ from sqlalchemy.orm import Session
 
 from app.db import audit
 from app.db.lookup import delete_audited, get_or_404, page_of
-from app.db.models import Camera, Dem, Mine
+from app.db.models import Camera, Dem, Mine, redact_url
 from app.errors import InvalidError
 from app.services import dem_cache
 
@@ -24,7 +24,20 @@ CAMERA_FIELDS = (
     "image_width",
     "image_height",
     "dem_id",
+    "max_range_m",
+    "live_url",
+    "live_max_fps",
+    "live_max_width",
+    "live_max_kbps",
 )
+NULLABLE = ("height_m", "mast_height_m", "live_url")
+
+
+def _audited(changes: dict[str, Any]) -> dict[str, Any]:
+    """Changes as the audit log keeps them: a source URL without its credentials."""
+    if "live_url" in changes:
+        changes["live_url"] = redact_url(changes["live_url"])
+    return changes
 
 
 def _mines(session: Session, ids: list[int]) -> list[Mine]:
@@ -108,7 +121,7 @@ def update_camera(session: Session, camera_id: int, data: dict[str, Any], actor:
         data["mast_height_m"] = None
     if "mast_height_m" in data and data["mast_height_m"] is not None and "height_m" not in data:
         data["height_m"] = None
-    nullable = ("height_m", "mast_height_m")
+    nullable = NULLABLE
     merged = {
         k: data[k] if k in data and (data[k] is not None or k in nullable) else getattr(cam, k)
         for k in CAMERA_FIELDS
@@ -121,7 +134,7 @@ def update_camera(session: Session, camera_id: int, data: dict[str, Any], actor:
     if data.get("mine_ids") is not None:
         cam.mines = _mines(session, data["mine_ids"])
         changes["mine_ids"] = cam.mine_ids
-    audit.record(session, actor, "camera.update", "camera", cam.id, changes)
+    audit.record(session, actor, "camera.update", "camera", cam.id, _audited(changes))
     return cam
 
 
