@@ -308,6 +308,7 @@ def cmd_detect(args: argparse.Namespace) -> int:
             onvif_password=onvif_password,
             settle_s=args.settle_s,
             still_every_s=args.still_every,
+            control=not args.no_control,
         )
         up = run(opts)
     except (ValueError, OSError, RuntimeError) as exc:
@@ -417,6 +418,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.add_argument(
         "--settle-s", type=float, default=2.0, help="s of stillness after a move before detecting"
+    )
+    t.add_argument(
+        "--no-control",
+        action="store_true",
+        help="with --onvif: do not obey the server's look-there moves nor run the patrol",
     )
     t.set_defaults(func=cmd_detect)
     c = sub.add_parser(

@@ -114,6 +114,17 @@ class Settings(BaseSettings):
         default=10.0, gt=0, le=3600, description="seconds in which a resolver may undo it"
     )
 
+    # camera head commands ("look there", patrols: app/services/commands.py)
+    command_min_interval_s: float = Field(
+        default=2.0, ge=0, le=3600, description="a camera is moved at most this often"
+    )
+    command_ttl_s: float = Field(
+        default=60.0, gt=0, le=86400, description="a command not taken this long expires"
+    )
+    look_resume_after_s: float = Field(
+        default=300.0, ge=0, le=86400, description="a patrolling camera returns after this"
+    )
+
     # live event streams (SSE)
     max_event_streams: int = Field(default=500, ge=1, description="open streams per process")
     max_event_streams_per_principal: int = Field(
@@ -125,6 +136,15 @@ class Settings(BaseSettings):
     event_replay_max: int = Field(default=10000, ge=100, description="events replayed at once")
     event_recheck_s: float = Field(
         default=60.0, gt=0, description="a stream re-checks its credentials this often"
+    )
+
+    # live video (MJPEG relay, app/services/live.py)
+    max_live_viewers: int = Field(default=100, ge=1, description="live video viewers per process")
+    max_live_viewers_per_principal: int = Field(
+        default=8, ge=1, description="live video viewers per user or API key, per process"
+    )
+    live_grace_s: float = Field(
+        default=10.0, ge=0, le=3600, description="a live source stays open this long unwatched"
     )
 
     # webhooks (DESIGN.md §8)

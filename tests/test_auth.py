@@ -67,7 +67,14 @@ def test_every_endpoint_needs_auth(client: TestClient) -> None:
         assert r.status_code == 401, (method, path, r.status_code)
 
 
-INGEST = {("POST", "/api/v1/detections"), ("POST", "/api/v1/cameras/1/frames")}
+INGEST = {
+    ("POST", "/api/v1/detections"),
+    ("POST", "/api/v1/cameras/1/frames"),
+    # the detector side's command channel ("look there", patrols)
+    ("GET", "/api/v1/cameras/1/commands/next"),
+    ("GET", "/api/v1/cameras/1/commands/patrol"),
+    ("POST", "/api/v1/cameras/1/commands/command_id/result"),
+}
 
 
 def test_scopes_are_enforced_on_every_endpoint(client: TestClient) -> None:
@@ -87,7 +94,9 @@ def test_scopes_are_enforced_on_every_endpoint(client: TestClient) -> None:
         if path == "/api/v1/events":
             continue  # an allowed request would stream forever; its 401/403 are checked above
         r = client.request(method, path, headers=read)
-        reads = method == "GET" or path.endswith(("/locate", "/project", "/datums/check"))
+        reads = (method == "GET" and (method, path) not in INGEST) or path.endswith(
+            ("/locate", "/project", "/datums/check")
+        )
         wants_more = not reads or path.startswith(
             ("/api/v1/users", "/api/v1/api-keys", "/api/v1/audit", "/api/v1/webhooks")
         )
@@ -98,6 +107,8 @@ def test_scopes_are_enforced_on_every_endpoint(client: TestClient) -> None:
             "/undo-resolve",
             "/incidents/bulk",
             "/pose-health/check",
+            "/cameras/look",
+            "/cameras/1/patrol",
         )
         is_workflow = path.endswith(workflow)
         r = client.request(method, path, headers=operate)

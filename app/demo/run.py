@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import secrets
@@ -110,9 +111,11 @@ def run_demo(
 
     from app.demo.render import world_for
     from app.demo.scenario import CAMERAS
-    from app.demo.simulator import Simulator
+    from app.demo.simulator import CommandedHead, Simulator
     from app.demo.site import ensure_site
+    from app.demo.streams import StreamServer, start_streams
     from app.demo.towers import Tower, start_towers
+    from app.detect.control import Channel, Controller
     from app.detect.uplink import Uplink
     from app.main import create_app
 
@@ -126,12 +129,20 @@ def run_demo(
     admin_key, ingest_key = prepare_database(url, creds)
     settings = demo_settings(demo_dir, url, host, port, check_every_s)
     server = uvicorn.Server(
-        uvicorn.Config(create_app(settings), host=host, port=port, log_level="warning")
+        uvicorn.Config(
+            create_app(settings),
+            host=host,
+            port=port,
+            log_level="warning",
+            timeout_graceful_shutdown=3,  # live video and event streams never end
+        )
     )
     thread = threading.Thread(target=server.run, name="pitwatch-server", daemon=True)
     thread.start()
     stop = threading.Event()
     uplink = None
+    controls: list[Controller] = []
+    streams: list[StreamServer] = []
     towers: list[Tower] = []
     try:
         wait_up(base, thread)
@@ -166,6 +177,26 @@ def run_demo(
             drift=drift,
             drift_after_s=drift_after_s,
         )
+        # each tower obeys the server's "look there" moves and patrol edits through the
+        # same command channel as `pitwatch detect --onvif` (its patrol on script time)
+        controls = [
+            Controller(
+                Channel(base, ingest_key, cid),
+                CommandedHead(sim, k),
+                run_patrol=False,
+                on_patrol=functools.partial(sim.set_patrol, k),
+            ).start()
+            for k, cid in enumerate(ids.camera_ids)
+        ]
+        # each tower's picture as a live MJPEG stream on loopback (rendered only while the
+        # server relays it to a viewer), set as the camera's live source
+        streams = start_streams([functools.partial(sim.live_frame, k) for k in range(len(towers))])
+        with httpx.Client(
+            base_url=base, headers={"Authorization": f"Bearer {admin_key}"}, timeout=60
+        ) as c:
+            for cid, stream in zip(ids.camera_ids, streams, strict=True):
+                c.put(f"/api/v1/cameras/{cid}", json={"live_url": stream.url}).raise_for_status()
+        print("  live video (MJPEG): " + ", ".join(s.url for s in streams), flush=True)
         if duration_s is not None:
             threading.Timer(duration_s, stop.set).start()
         sim.run(stop)
@@ -173,6 +204,10 @@ def run_demo(
         print("\nstopping…", flush=True)
     finally:
         stop.set()
+        for ctl in controls:
+            ctl.stop()
+        for stream in streams:
+            stream.stop()
         if uplink:
             uplink.close()
         for t in towers:

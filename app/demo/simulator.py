@@ -6,6 +6,7 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
+from typing import Any
 
 import cv2
 import numpy as np
@@ -20,32 +21,65 @@ PAN_S = 6.0  # seconds a camera takes to slew between presets
 
 @dataclass
 class SimCamera:
-    """A simulated camera and its cached preset backgrounds."""
+    """A simulated camera and its cached preset backgrounds. It cycles through `presets` on
+    script time; a "look there" move (`look`) holds it at a commanded view until
+    `hold_until`, then the cycle goes on."""
 
     spec: CameraSpec
     camera_id: int
-    views: dict[tuple[int, tuple[float, float, float]], tuple[View, np.ndarray]] = field(
+    views: dict[tuple[Preset, tuple[float, float, float]], tuple[View, np.ndarray]] = field(
         default_factory=dict
     )
     pose_error: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the head's true error (°)
+    presets: list[Preset] = field(default_factory=list)  # the patrol (the spec's at first)
+    hold: Preset | None = None  # a commanded view
+    hold_from: Preset | None = None  # where it was when the command came
+    hold_start: float = 0.0
+    hold_until: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.presets:
+            self.presets = list(self.spec.presets)
 
     def preset_index(self, t: float) -> tuple[int, float]:
         """Which preset the camera is at `t` seconds into the script (it cycles), and how
         long it has been there."""
-        total = sum(p.dwell_s for p in self.spec.presets)
+        total = sum(p.dwell_s for p in self.presets)
         s = t % total
-        for i, p in enumerate(self.spec.presets):
+        for i, p in enumerate(self.presets):
             if s < p.dwell_s:
                 return i, s
             s -= p.dwell_s
         return 0, 0.0
 
+    def holding(self, t: float) -> bool:
+        """Whether a commanded view holds the camera at `t`."""
+        return self.hold is not None and self.hold_start <= t < self.hold_until
+
+    def pointing(self, t: float) -> Preset:
+        """Where the camera points (or is headed) at `t`."""
+        if self.holding(t):
+            assert self.hold is not None
+            return self.hold
+        return self.presets[self.preset_index(t)[0]]
+
+    def look(self, p: Preset, t: float, hold_s: float) -> None:
+        """Turn to `p` at script time `t` and hold it for `hold_s` script seconds."""
+        self.hold_from = self.moving(t) or self.pointing(t)
+        self.hold, self.hold_start, self.hold_until = p, t, t + hold_s
+
     def moving(self, t: float) -> Preset | None:
-        """While slewing to a new preset (the first PAN_S seconds), the PTZ on the way."""
-        i, since = self.preset_index(t)
-        if len(self.spec.presets) < 2 or since >= PAN_S:
+        """While slewing to a new preset or a commanded view (the first PAN_S seconds), the
+        PTZ on the way."""
+        if self.holding(t):
+            a, b, since = self.hold_from, self.hold, t - self.hold_start
+        else:
+            i, since = self.preset_index(t)
+            if len(self.presets) < 2:
+                return None
+            a, b = self.presets[i - 1], self.presets[i]
+        if since >= PAN_S or a is None or b is None:
             return None
-        a, b = self.spec.presets[i - 1], self.spec.presets[i]
         f = since / PAN_S
         dpan = (b.pan - a.pan + 180.0) % 360.0 - 180.0  # the short way round
         return Preset(
@@ -62,11 +96,14 @@ class SimCamera:
         if on_the_way is not None:
             v = view(world, self.spec, on_the_way, pose_error=err)
             return v, background(world, v, scale=4), True
-        i, _ = self.preset_index(t)
-        if (i, err) not in self.views:
-            v = view(world, self.spec, self.spec.presets[i], pose_error=err)
-            self.views[(i, err)] = (v, background(world, v))
-        return (*self.views[(i, err)], False)
+        p = self.pointing(t)
+        key = (Preset(p.pan, p.tilt, p.zoom), err)
+        if key not in self.views:
+            v = view(world, self.spec, p, pose_error=err)
+            self.views[key] = (v, background(world, v))
+            while len(self.views) > 16:  # commanded views come and go: keep the newest
+                self.views.pop(next(iter(self.views)), None)  # (live streams race)
+        return (*self.views[key], False)
 
 
 def render(world: World, cam: SimCamera, fleet: list[Machine], t: float):  # type: ignore[no-untyped-def]
@@ -101,10 +138,15 @@ class Simulator:
         self.interval_s = interval_s
         self.speed = speed
         self.frames = 0
+        self.t_now = 0.0  # script time of the newest tick
+        self.t_wall: datetime | None = None  # and its wall time (the live streams' clock)
+        self._live = threading.Lock()
 
     def tick(self, t: float, when: datetime) -> None:
         """Render and post one frame per camera at script time `t`; with towers, the PTZ
         posted is what the camera's head reports over ONVIF (and whether it is moving)."""
+        self.t_now = t
+        self.t_wall = when
         for k, cam in enumerate(self.cams):
             if any(self.drift) and t >= self.drift_after_s:
                 cam.pose_error = self.drift  # the head was knocked: it points off from now on
@@ -138,6 +180,35 @@ class Simulator:
             )
             self.frames += 1
 
+    def live_frame(self, k: int) -> tuple[np.ndarray, datetime, dict[str, float]]:
+        """Camera k's picture now, for its live stream (app/demo/streams.py): rendered at the
+        script time of this instant (between ticks too), with its current view and the
+        machines, its capture time and its native PTZ."""
+        now = datetime.now(UTC)
+        t = self.t_now
+        if self.t_wall is not None:
+            t += (now - self.t_wall).total_seconds() * self.speed
+        with self._live:  # the streams' threads render one at a time
+            img, v, _, _ = render(self.world, self.cams[k], self.fleet, t)
+        return img, now, {"pan": v.preset.pan, "tilt": v.preset.tilt, "zoom": v.preset.zoom}
+
+    def look(self, k: int, ptz: dict[str, float], hold_s: float | None) -> None:
+        """Camera k turns to a commanded native PTZ and holds it `hold_s` wall seconds (its
+        patrol goes on after); None: a patrol stop, held for the usual dwell."""
+        hold = (hold_s if hold_s is not None else 45.0) * self.speed
+        p = Preset(float(ptz["pan"]) % 360.0, float(ptz["tilt"]), float(ptz["zoom"]))
+        self.cams[k].look(p, self.t_now, hold)
+
+    def set_patrol(self, k: int, patrol: dict[str, Any]) -> None:
+        """Camera k's patrol as stored on the server (its presets, from now on); an empty or
+        disabled patrol keeps the scripted one."""
+        presets = [
+            Preset(float(p["pan"]) % 360.0, float(p["tilt"]), float(p["zoom"]), float(p["dwell_s"]))
+            for p in patrol.get("presets") or []
+        ]
+        cam = self.cams[k]
+        cam.presets = presets if presets and patrol.get("enabled") else list(cam.spec.presets)
+
     def run(self, stop: threading.Event, start: datetime | None = None) -> None:
         """Tick in real time (times `speed` for the script) until `stop` is set."""
         t0 = start or datetime.now(UTC)
@@ -151,3 +222,24 @@ class Simulator:
             ).total_seconds()
             if delay > 0:
                 stop.wait(delay)
+
+
+class CommandedHead:
+    """Camera k of the simulator as the command channel drives it (app/detect/control.py):
+    a move turns the rendered view (and, through the tick, the tower's ONVIF head)."""
+
+    def __init__(self, sim: Simulator, k: int) -> None:
+        self.sim, self.k = sim, k
+
+    def goto(
+        self, ptz: dict[str, float], raw: dict[str, float] | None, hold_s: float | None
+    ) -> None:
+        """Turn to the commanded native PTZ."""
+        self.sim.look(self.k, ptz, hold_s)
+
+    def position(self) -> dict[str, Any] | None:
+        """The head's reading (the tower's ONVIF status when there are towers)."""
+        if self.sim.towers is not None:
+            return self.sim.towers[self.k].read()
+        p = self.sim.cams[self.k].pointing(self.sim.t_now)
+        return {"pan": p.pan, "tilt": p.tilt, "zoom": p.zoom}

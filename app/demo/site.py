@@ -103,5 +103,20 @@ def ensure_site(c: httpx.Client, world: World) -> SiteIds:
                 },
             )
         )
+        patrol = {
+            "presets": [
+                {
+                    "name": f"P{i + 1}",
+                    "pan": p.pan,
+                    "tilt": p.tilt,
+                    "zoom": p.zoom,
+                    "dwell_s": min(p.dwell_s, 86400.0),
+                }
+                for i, p in enumerate(spec.presets)
+            ],
+            "enabled": True,
+            "resume_after_s": 120.0,
+        }
+        _ok(c.put(f"/api/v1/cameras/{cam['id']}/patrol", json=patrol))
         camera_ids.append(cam["id"])
     return SiteIds(dem_id, mine_ids, zone_id, camera_ids)

@@ -52,6 +52,8 @@ class Options:
     # a still frame at least this often with nothing detected, so the server's camera checks
     # (image health, pose drift) see a quiet or covered camera too; 0: only with detections
     still_every_s: float = 300.0
+    # with --onvif: obey the server's "look there" moves and run the camera's patrol
+    control: bool = True
 
 
 def _ptz_of(d: dict) -> dict[str, float]:  # type: ignore[type-arg]
@@ -111,14 +113,43 @@ def run(o: Options, log: Log = print, clock: Callable[[], float] = time.monotoni
             file=sys.stderr,
         )
     up = Uplink(o.server, o.api_key, o.queue_dir, keep_results=True)
+    control = None
+    if cam is not None and o.control:
+        from app.detect.control import Channel, Controller
+
+        channel = Channel(o.server, o.api_key, o.camera_id)
+        control = Controller(channel, OnvifHead(cam), clock=clock, log=log).start()
     try:
-        _loop(o, det, up, _Head(cam, o.settle_s, clock, log) if cam else None)
+        head = _Head(cam, o.settle_s, clock, log) if cam else None
+        _loop(o, det, up, head, control)
     except KeyboardInterrupt:
         log("interrupted: delivering what is queued", file=sys.stderr)
     finally:
+        if control is not None:
+            control.stop()
         if cam is not None:
             cam.close()
     return _drain(o, up, log)
+
+
+class OnvifHead:
+    """The head as the command channel drives it: AbsoluteMove in its ONVIF values."""
+
+    def __init__(self, cam: OnvifPtz) -> None:
+        self.cam = cam
+
+    def goto(
+        self, ptz: dict[str, float], raw: dict[str, float] | None, hold_s: float | None
+    ) -> None:
+        """Move the head to the command's ONVIF values."""
+        if raw is None:
+            raise ValueError("the command has no ONVIF values (its mapping cannot reach it)")
+        self.cam.absolute_move(raw["pan"], raw["tilt"], raw["zoom"])
+
+    def position(self) -> dict[str, Any] | None:
+        """The head's reading now."""
+        st = self.cam.status()
+        return {"pan": st.pan, "tilt": st.tilt, "zoom": st.zoom, "space": "onvif"}
 
 
 class _Head:
@@ -167,10 +198,12 @@ class _Head:
         }
 
 
-def _loop(o: Options, det: Any, up: Uplink, head: _Head | None = None) -> None:
+def _loop(o: Options, det: Any, up: Uplink, head: _Head | None = None, control: Any = None) -> None:
     """Detect and send, frame by frame. With `head` (ONVIF), a frame taken while the head
     moves or settles gets no detections: it is posted flagged moving and the detector
-    starts again."""
+    starts again. With `control`, the first settled frame after each commanded move is
+    posted (the server sees the new pose)."""
+    moved_at: float | None = None
     last_ptz: dict[str, Any] | None = None
     last_frame_at: datetime | None = None
     last_still_at: datetime | None = None
@@ -189,6 +222,9 @@ def _loop(o: Options, det: Any, up: Uplink, head: _Head | None = None) -> None:
             if last_ptz is not None and ptz != last_ptz:
                 det.reset()  # the camera moved: background and tracks start again
             last_ptz = ptz
+        if control is not None and control.moved.is_set():
+            control.moved.clear()
+            moved_at = head.clock() if head is not None else None
         found = [] if hold else det.detect(f.image)
         objects = [
             {
@@ -208,6 +244,8 @@ def _loop(o: Options, det: Any, up: Uplink, head: _Head | None = None) -> None:
                 or (f.captured_at - last_still_at).total_seconds() >= o.still_every_s
             )
         )
+        if moved_at is not None and not hold and head and head.clock() - moved_at >= o.settle_s:
+            still_due, moved_at = True, None
         if (
             ptz is not None
             and (objects or hold or still_due)

@@ -280,7 +280,11 @@ class CameraModel:
         depth = cam[:, 2]
         uv = np.full((len(cam), 2), np.nan)
         front = depth > 1e-9
-        if front.any():
+        if front.any() and not np.any(self.dist):  # pinhole: OpenCV's formula, vectorised
+            c = cam[front]
+            uv[front, 0] = self.k[0, 0] * c[:, 0] / c[:, 2] + self.k[0, 2]
+            uv[front, 1] = self.k[1, 1] * c[:, 1] / c[:, 2] + self.k[1, 2]
+        elif front.any():
             pts, _ = cv2.projectPoints(
                 cam[front].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.k, self.dist
             )

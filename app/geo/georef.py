@@ -222,11 +222,17 @@ def ground_enu(
         if missing.any():
             h = h.copy()
             h[missing] = site.frame.ground_height(e[missing], n[missing])
+    return straight_enu(site, e, n, h), h
+
+
+def straight_enu(site: Site, e: np.ndarray, n: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """Ground offsets (e, n) at heights h as the camera's straight-ray ENU (n, 3): the
+    offsets scaled to the tangent plane, earth curvature and refraction folded into z."""
     f = ground_scale(np.where(np.isfinite(h), h, site.camera_h))
     e, n = e / f, n / f  # ground offsets -> the tangent plane the ray lives in
     c = curvature_coefficient(site.refraction_k)
-    z = h - site.camera_h - c * np.hypot(e, n) ** 2
-    return np.column_stack([e, n, z]), h
+    z = h - site.camera_h - c * (e * e + n * n)
+    return np.column_stack([e, n, z])
 
 
 def project(

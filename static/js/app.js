@@ -9,6 +9,7 @@ import { alertAlarm, alertIncident, initNotify, noteIncident } from "./notify.js
 import { initPhone } from "./phone.js";
 import { showCamera, refreshCamera, initCameraTab } from "./camera.js";
 import { initPick } from "./pick.js";
+import { initLook } from "./look.js";
 import { showDetail } from "./detail.js";
 import { drawChart } from "./charts.js";
 import { initAdmin } from "./admin.js";
@@ -129,6 +130,7 @@ async function start(me) {
   if (admin) await Promise.all([initAdmin(), initSites(state)]);
   initCameraTab(state); // the camera tab: single view or grid of all cameras
   initPick(state); // a map click shows its point in the picture of the camera that sees it best
+  initLook(state); // "look there": turn a camera to a point (map click, alarm, licence corner)
   live();
   document.body.dataset.ready = "1";
 }

@@ -19,6 +19,8 @@ import { colour, overlayColour, relationColour } from "./palette.js";
 import { className, label } from "./vocab.js";
 import { markGrid, showGrid, stopGrid } from "./grid.js";
 import { showPose } from "./pose.js";
+import { showPatrol } from "./patrol.js";
+import { liveShows, stopLive, syncLive } from "./live.js";
 
 // Drawing. Everything is drawn in frame pixels; `k` scales line widths and text for a
 // picture shown much smaller than its frame (a grid cell, a phone), see scaleFor.
@@ -238,6 +240,18 @@ let appState = null;
 
 export function cameraMode() { return mode; }
 
+// the live picture on screen (static/js/live.js): clicks are located with its PTZ
+export function showLiveFrame(id, f) {
+  if (document.getElementById("cam-select").value !== String(id)) return;
+  const before = view.shown?.id === id ? view.shown.frame?.ptz : null;
+  view.shown = { id, frame: f };
+  // the line under the picture follows the live picture's PTZ (a turn, a patrol stop)
+  if (!before || ptzKey(before) !== ptzKey(f.ptz)) {
+    const name = appState?.cameras?.get(id)?.name ?? `#${id}`;
+    document.getElementById("cam-info").replaceChildren(el("span", {}, t("camera.info", { name, ptz: ptzText(f.ptz) })));
+  }
+}
+
 function caption() {
   // the caption over the picture (made once, inside #cam-view)
   let c = document.getElementById("cam-caption");
@@ -251,6 +265,7 @@ function caption() {
 function drawPicture(state, picture) {
   // the new frame and everything on it, in one synchronous go
   const { id, f, pic } = picture;
+  if (liveShows(id)) return; // the live picture (static/js/live.js) is newer
   pic.id = "cam-img";
   pic.alt = t("camera.frame_alt");
   document.getElementById("cam-img").replaceWith(pic);
@@ -292,12 +307,15 @@ async function load(state, id) {
   const switching = view.shown?.id !== id;
   if (switching) document.getElementById("cam-view").classList.add("cam-switching");
   showPose(id); // the health and pose panel beside it (loaded once per camera; live after)
+  showPatrol(id); // its patrol under the picture
+  syncLive(state, id); // its live video, when it has a live source
   try {
     const picture = await fetchPicture(id, ctrl.signal);
     if (gen !== view.gen) return; // superseded while the last answer was on its way
     drawPicture(state, picture);
   } catch (e) {
     if (gen !== view.gen || ctrl.signal.aborted) return; // superseded: not this view's error
+    if (liveShows(id)) return; // no stored frame (yet), but the live picture is on screen
     if (switching) blank(state);
     document.getElementById("cam-info").textContent = t("camera.no_frame", { error: e.message });
   } finally {
@@ -335,6 +353,7 @@ export function setCameraMode(state, m) {
   applyMode();
   const sel = document.getElementById("cam-select");
   if (mode === "grid") {
+    stopLive();
     view.ctrl?.abort(); // the single view's load is not wanted now
     view.gen++;
     Object.assign(view, { ctrl: null, loading: null, again: false });

@@ -8,6 +8,7 @@
 import * as L from "/static/vendor/leaflet/leaflet-src.esm.js";
 import { undone, upsert } from "./alarms.js";
 import { api } from "./api.js";
+import { lookControls } from "./look.js";
 import { el, when } from "./dom.js";
 import { ellipse } from "./geo.js";
 import { has, language, t } from "./i18n.js";
@@ -280,7 +281,9 @@ function showFacts(d) {
   }
   if (a.acknowledged_by) rows.push(fact("acknowledged", `${a.acknowledged_by}, ${when(a.acknowledged_at)}`));
   if (a.note) rows.push(fact("note", a.note));
-  document.getElementById("detail-facts").replaceChildren(...rows);
+  // turn a camera to the alarm's position (users who may operate)
+  const aim = lookControls(a.latitude, a.longitude, { target_kind: "alarm", target_id: a.id });
+  document.getElementById("detail-facts").replaceChildren(...rows, ...(aim ? [aim] : []));
 }
 
 // ---- audit ---------------------------------------------------------------------------

@@ -13,6 +13,7 @@ import { t } from "./i18n.js";
 import { colour, hasRelationColour, relationColour } from "./palette.js";
 import { className, label, terms } from "./vocab.js";
 import { STATES, healthOf, healthSummary, onHealth, reasonsText, startHealth, stateText } from "./camhealth.js";
+import { initDrape } from "./drape.js";
 
 let map;
 let state; // the app's shared state: show(tab), openDetail(id), cameras, mines
@@ -74,7 +75,7 @@ export async function initMap(appState) {
   let offline = null; // the first DEM's hillshade
   for (const d of dems) {
     const [w, s, e, n] = d.bounds_wgs84;
-    base[t("map.hillshade", { name: d.name })] = L.imageOverlay(`/api/v1/dems/${d.id}/hillshade.png`, [[s, w], [n, e]]);
+    base[t("map.hillshade", { name: d.name })] = L.imageOverlay(`/api/v1/dems/${d.id}/hillshade.png`, [[s, w], [n, e]], { pane: "tilePane" }); // a base map: under the draped frames
     offline ??= base[t("map.hillshade", { name: d.name })];
   }
   const cfg = await api("/auth/ui-config");
@@ -102,7 +103,7 @@ export async function initMap(appState) {
         html: el("div", { "data-count": n, title: t("map.cluster", { n }) }, el("span", {}, n)) });
     },
   }).addTo(map);
-  L.control.layers(base, Object.fromEntries(["mines", "zones", "cameras", "footprints", "detections", "alarms"]
+  const switcher = L.control.layers(base, Object.fromEntries(["mines", "zones", "cameras", "footprints", "detections", "alarms"]
     .map((k) => [t(`map.layer.${k}`), layers[k]]))).addTo(map);
   legend().addTo(map);
   map.on("zoomend", declutter);
@@ -113,6 +114,7 @@ export async function initMap(appState) {
   startHealth(); // every 60 s and after each camera check
   const shown = [...layers.mines.getLayers(), ...layers.cameras.getLayers()];
   if (shown.length) map.fitBounds(L.featureGroup(shown).getBounds().pad(0.2));
+  initDrape(map, switcher, state); // the cameras' frames on the terrain (static/js/drape.js)
 }
 
 export async function refreshMap() {

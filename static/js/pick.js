@@ -22,6 +22,7 @@ import { pickMap } from "./admin.js";
 import { takeMapClick } from "./sites.js";
 import { editing } from "./editor.js";
 import { cameraMode, mayHaveFrame, revealCamera, setMark } from "./camera.js";
+import { lookControls, snapCorner } from "./look.js";
 
 const RANGE_TIE_M = 1; // ranges closer than this are a tie (cameras on one mast)
 const EARTH_M = 6371008.8;
@@ -62,7 +63,7 @@ function best(list) {
   return [...list].sort((a, b) => (Math.abs(a.range - b.range) < RANGE_TIE_M ? a.off - b.off : a.range - b.range))[0];
 }
 
-function say(state, lat, lon, text, found, done = true) {
+function say(state, lat, lon, text, found, done = true, corner = null) {
   // the answer next to the point on the map, and in the camera tab (data-gen: the click it
   // answers, data-done once it is the answer and not the note that one is on its way)
   const map = getMap();
@@ -75,11 +76,15 @@ function say(state, lat, lon, text, found, done = true) {
       onclick: () => { map.closePopup(); state.show("camera"); },
     }, t("camera.pick_open")));
   }
+  if (corner) body.prepend(el("p", { class: "pick-corner" }, t("look.corner", { mine: corner.mine })));
+  // "look there": turn a camera to this point (users who may operate)
+  const controls = done ? lookControls(lat, lon, corner ? { target_kind: "licence_corner" } : undefined) : null;
+  if (controls) body.append(controls);
   pick.popup = L.popup({ className: "pick-popup-wrap", autoPan: true, maxWidth: 320 })
     .setLatLng([lat, lon]).setContent(body).openOn(map);
 }
 
-async function locate(state, lat, lon) {
+async function locate(state, lat, lon, corner = null) {
   const gen = ++pick.gen;
   pick.ctrl?.abort();
   const ctrl = new AbortController();
@@ -93,14 +98,14 @@ async function locate(state, lat, lon) {
   } catch (e) {
     if (gen !== pick.gen || ctrl.signal.aborted) return; // a newer click took over
     setMark(null);
-    say(state, lat, lon, t("camera.pick_failed", { error: e.message }), null);
+    say(state, lat, lon, t("camera.pick_failed", { error: e.message }), null, true, corner);
     return;
   }
   if (gen !== pick.gen) return;
   pick.ctrl = null;
   if (!got.length) {
     setMark(null);
-    say(state, lat, lon, t("camera.pick_no_frames"), null);
+    say(state, lat, lon, t("camera.pick_no_frames"), null, true, corner);
     return;
   }
   const inFrame = got.filter((r) => r.in_frame);
@@ -109,7 +114,7 @@ async function locate(state, lat, lon) {
   const chosen = seen ?? hidden;
   if (!chosen) {
     setMark(null);
-    say(state, lat, lon, t("camera.pick_none"), null);
+    say(state, lat, lon, t("camera.pick_none"), null, true, corner);
     return;
   }
   const id = chosen.camera.id;
@@ -117,7 +122,7 @@ async function locate(state, lat, lon) {
   const vars = { camera: chosen.camera.name, range: rangeText(chosen.range), u: Math.round(chosen.u), v: Math.round(chosen.v) };
   let text = t(seen ? "camera.pick_seen" : "camera.pick_hidden", vars);
   if (cameraMode() === "grid") text += ` ${t("camera.pick_in_grid")}`;
-  say(state, lat, lon, text, id);
+  say(state, lat, lon, text, id, true, corner);
   revealCamera(state, id);
 }
 
@@ -127,6 +132,8 @@ export function initPick(state) {
     const { lat, lng } = e.latlng;
     if (editing() || takeMapClick(lat, lng) || pickMap(lat, lng)) return;
     if (e.originalEvent?.target?.closest?.(OWN_CLICK)) return; // it opens a camera or an alarm
-    locate(state, lat, lng);
+    const corner = snapCorner(lat, lng); // a click next to a licence corner is that corner
+    if (corner) locate(state, corner.lat, corner.lon, corner);
+    else locate(state, lat, lng);
   });
 }
