@@ -121,6 +121,13 @@ class Settings(BaseSettings):
     command_ttl_s: float = Field(
         default=60.0, gt=0, le=86400, description="a command not taken this long expires"
     )
+    command_lease_s: float = Field(
+        default=120.0, gt=0, le=86400, description="a command taken, unreported this long: lost"
+    )
+    max_command_polls: int = Field(default=500, ge=1, description="long-polls per process")
+    max_command_polls_per_principal: int = Field(
+        default=50, ge=1, description="long-polls per API key, per process"
+    )
     look_resume_after_s: float = Field(
         default=300.0, ge=0, le=86400, description="a patrolling camera returns after this"
     )

@@ -128,3 +128,25 @@ def test_camera_monitors_mines(client: TestClient) -> None:
     r = client.put(f"/api/v1/cameras/{cid}", headers=ADMIN, json={"latitude": 0.0})
     assert r.status_code == 422
     assert client.get(f"/api/v1/cameras/{cid}", headers=ADMIN).json()["latitude"] == -9.6365
+
+
+def test_live_source_url_is_checked_and_never_answered_whole(client: TestClient) -> None:
+    """A live URL with a bad port or no host is a 422 naming live_url (the camera list stays
+    readable); credentials, queries and password-like path segments are never answered."""
+    from tests.test_spatial_api import _camera
+
+    cid = _camera(client, with_mine=False)
+    for bad in ("rtsp://cam.example:99999/s", "rtsp://u:p@host:abc/x", "http://[zz/x", "rtsp:///x"):
+        r = client.put(f"/api/v1/cameras/{cid}", headers=ADMIN, json={"live_url": bad})
+        loc = r.json()["detail"][0]["loc"] if r.status_code == 422 else None
+        assert loc and loc[-1] == "live_url", (bad, r.text)
+    assert client.get("/api/v1/cameras", headers=ADMIN).status_code == 200
+    url = "rtsp://admin:s3cret@[fd00::5]:554/Streaming/Channels/101/password=s3cret?token=s3cret"
+    r = client.put(f"/api/v1/cameras/{cid}", headers=ADMIN, json={"live_url": url})
+    assert r.status_code == 200, r.text
+    assert r.json()["live_source"] == "rtsp://***@[fd00::5]:554/Streaming/Channels/101/***"
+    everything = (
+        client.get("/api/v1/audit", headers=ADMIN).text
+        + client.get("/api/v1/cameras", headers=ADMIN).text
+    )
+    assert "s3cret" not in everything

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -175,11 +176,14 @@ def test_command_queue_from_click_to_result(client: TestClient) -> None:
     assert any(a["action"] == "camera.goto" for a in audit)
 
 
-def test_supersede_and_expire(client: TestClient, tmp_path) -> None:  # type: ignore[no-untyped-def]
+def test_supersede_expire_and_lose(client: TestClient, tmp_path) -> None:  # type: ignore[no-untyped-def]
     """With no rate limit, a second move supersedes the first before a detector takes it;
-    the detector gets only the newest."""
+    the detector gets only the newest. A move nobody takes expires (said so when the list is
+    read, with no detector polling); one taken and never reported is lost, and a late
+    report of it is still taken."""
     app = client.app
-    app.state.settings = app.state.settings.model_copy(update={"command_min_interval_s": 0})  # type: ignore[attr-defined]
+    quick = {"command_min_interval_s": 0, "command_ttl_s": 0.5, "command_lease_s": 0.5}
+    app.state.settings = app.state.settings.model_copy(update=quick)  # type: ignore[attr-defined]
     site = make_site(client)
     cid = site.camera_id
     ingest = _key(client, ["ingest"])
@@ -197,6 +201,65 @@ def test_supersede_and_expire(client: TestClient, tmp_path) -> None:  # type: ig
     assert r.status_code == 200 and r.json()["id"] == ids[1]
     items = client.get(f"/api/v1/cameras/{cid}/commands", headers=ADMIN).json()["items"]
     assert {c["id"]: c["status"] for c in items} == {ids[0]: "superseded", ids[1]: "sent"}
+    lon, lat = SPOTS["zone"]
+    body = {"camera_id": cid, "longitude": lon, "latitude": lat}
+    late = client.post("/api/v1/cameras/look", headers=ADMIN, json=body).json()["command"]["id"]
+    time.sleep(0.8)
+    items = client.get(f"/api/v1/cameras/{cid}/commands", headers=ADMIN).json()["items"]
+    got = {c["id"]: c["status"] for c in items}
+    assert got[late] == "expired" and got[ids[1]] == "lost", got
+    assert client.get(f"/api/v1/cameras/{cid}/commands/next", headers=ingest).status_code == 204
+    r = client.post(
+        f"/api/v1/cameras/{cid}/commands/{ids[1]}/result", headers=ingest, json={"ok": True}
+    )
+    assert r.status_code == 200 and r.json()["status"] == "done", r.text
+    r = client.post(
+        f"/api/v1/cameras/{cid}/commands/{late}/result", headers=ingest, json={"ok": True}
+    )
+    assert r.status_code == 409  # never taken
+
+
+def test_aim_through_a_turned_reversed_mount_and_a_part_turn_head(client: TestClient) -> None:
+    """A mount whose pan runs the other way from an offset (θ = −190° − pan) and whose tilt
+    is reversed (φ = −tilt): the aimed reading is that formula applied to the geodesic
+    azimuth and elevation. The point is west (θ ≈ 270°), so the native pan is about −100°,
+    which a head turning only 0..350° (raw 0..1) reaches as 260°; a stop past 350° is a
+    422 naming its pan."""
+    site = make_site(client)
+    cid = site.camera_id
+    cal = {
+        **CAL,
+        "mount": {**CAL["mount"], "azimuth_offset_deg": -190.0, "pan_sign": -1, "tilt_sign": -1},
+        "ptz_mapping": {
+            "space": "onvif",
+            "pan": {"raw_min": 0, "raw_max": 1, "min": 0, "max": 350},
+            "tilt": {"raw_min": -1, "raw_max": 1, "min": -90, "max": 90},
+            "zoom": {"raw_min": 0, "raw_max": 1, "min": 1, "max": 30},
+        },
+    }
+    r = client.post(f"/api/v1/cameras/{cid}/calibrations", headers=ADMIN, json=cal)
+    assert r.status_code == 201, r.text
+    geod = Geod(ellps="WGS84")
+    lon, lat = SPOTS["inside"]
+    opt = client.get(
+        "/api/v1/cameras/look", headers=ADMIN, params={"longitude": lon, "latitude": lat}
+    ).json()["options"][0]
+    assert opt["can_see"], opt
+    az, _, dist = geod.inv(*CAM, lon, lat)
+    hc, hg = _heights(client, cid, lon, lat)
+    el = math.degrees(math.atan2(hg - hc - dist**2 * (1 - K) / (2 * 6371008.8), dist))
+    want_pan = (-190.0 - az + 180) % 360 - 180
+    assert -150 < want_pan < -50  # the wrap is exercised
+    assert abs(((opt["ptz"]["pan"] - want_pan) + 180) % 360 - 180) < 0.02, (opt, want_pan)
+    assert abs(opt["ptz"]["tilt"] + el) < 0.02, (opt, el)
+    # native pan ≈ -100° is 260° on a 0..350° head: reached, raw = (pan mod 360) / 350
+    assert opt["raw"]["pan"] == pytest.approx(((opt["ptz"]["pan"]) % 360) / 350, abs=1e-9)
+    r = client.put(
+        f"/api/v1/cameras/{cid}/patrol",
+        headers=ADMIN,
+        json={"presets": [{"name": "x", "pan": 355.0, "tilt": 0, "zoom": 1, "dwell_s": 10}]},
+    )
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"][-2:] == [0, "pan"], r.text
 
 
 def test_patrol_round_trip(client: TestClient) -> None:

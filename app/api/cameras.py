@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from datetime import datetime
 from typing import Annotated, Any
+from urllib.parse import urlsplit
 
 from fastapi import APIRouter
 from fastapi.responses import Response
-from pydantic import Field
+from pydantic import AfterValidator, Field
 
 from app.api.deps import DB, Admin, Reader
 from app.api.params import DbId, Id, Paging
@@ -15,9 +16,21 @@ from app.api.schemas import In, ListOf, Out
 from app.services import cameras as camera_service
 
 router = APIRouter(prefix="/cameras", tags=["cameras"])
+
+
 # a live source: an MJPEG-over-HTTP or RTSP URL the server opens while someone watches
+def _check_url(url: str) -> str:
+    """A source URL with a host and a valid port (ValueError otherwise: a 422)."""
+    parts = urlsplit(url)
+    _ = parts.port  # raises ValueError for a port that is not a number 0..65535
+    if not parts.hostname:
+        raise ValueError("the URL has no host")
+    return url
+
+
 LiveUrl = Annotated[
     str,
+    AfterValidator(_check_url),
     Field(
         min_length=8,
         max_length=2000,

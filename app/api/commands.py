@@ -5,7 +5,10 @@ one); the detector side's long-poll for commands and its results; patrols."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import threading
 import time
+from collections.abc import Iterator
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
@@ -17,6 +20,7 @@ from pydantic import Field
 from app.api.deps import DB, Ingestor, Operator, Reader, get_settings, principal_now
 from app.api.params import DbId, Id
 from app.api.schemas import In, Out
+from app.errors import RateLimitedError, UnavailableError
 from app.services import commands, look, patrols
 from app.services.cameras import get_camera
 
@@ -86,7 +90,7 @@ class CommandOut(Out):
     raw: PtzValues | None
     target: dict[str, Any]
     resume_after_s: float | None
-    status: str = Field(description="queued | sent | done | failed | superseded | expired")
+    status: str = Field(description="queued | sent | done | failed | superseded | expired | lost")
     result: dict[str, Any] | None
     error: str | None
     created_by: str
@@ -198,15 +202,21 @@ def look_there(body: LookIn, request: Request, db: DB, who: Operator) -> dict[st
         who.actor,
     )
     db.commit()
+    commands.wake(cmd.camera_id)
     return {"command": commands.answer(cmd), "option": _option(chosen)}
 
 
 @router.get("/{camera_id}/commands", response_model=CommandList)
 def list_commands(
-    camera_id: Id, db: DB, _: Reader, limit: Annotated[int, Query(ge=1, le=200)] = 20
+    camera_id: Id,
+    request: Request,
+    db: DB,
+    _: Reader,
+    limit: Annotated[int, Query(ge=1, le=200)] = 20,
 ) -> dict[str, Any]:
     """The camera's newest commands and their outcome."""
-    return {"items": [commands.answer(c) for c in commands.recent(db, camera_id, limit)]}
+    items = commands.recent(db, camera_id, limit, get_settings(request))
+    return {"items": [commands.answer(c) for c in items]}
 
 
 def _take(request: Request, camera_id: int) -> dict[str, Any] | None:
@@ -214,12 +224,35 @@ def _take(request: Request, camera_id: int) -> dict[str, Any] | None:
     db = request.app.state.session_factory()
     try:
         get_camera(db, camera_id)
-        cmd = commands.take_next(db, camera_id)
+        cmd = commands.take_next(db, camera_id, get_settings(request))
         out = commands.answer(cmd) if cmd is not None else None
         db.commit()
         return out
     finally:
         db.close()
+
+
+_polls_lock = threading.Lock()
+_polls: dict[str, int] = {}  # principal -> open long-polls in this process
+DB_EVERY_S = 2.0  # a long-poll asks the database this often (at once when woken here)
+
+
+@contextlib.contextmanager
+def _poll_slot(who: str, settings: Any) -> Iterator[None]:
+    """A long-poll slot (429 / 503 past the per-key / per-process caps)."""
+    with _polls_lock:
+        if sum(_polls.values()) >= settings.max_command_polls:
+            raise UnavailableError("too many command long-polls on this server", 5)
+        if _polls.get(who, 0) >= settings.max_command_polls_per_principal:
+            raise RateLimitedError("too many command long-polls for this key", 5)
+        _polls[who] = _polls.get(who, 0) + 1
+    try:
+        yield
+    finally:
+        with _polls_lock:
+            _polls[who] -= 1
+            if not _polls[who]:
+                del _polls[who]
 
 
 @router.get(
@@ -233,16 +266,23 @@ async def next_command(
     wait_s: Annotated[float, Query(ge=0, le=30, description="long-poll this long")] = 0.0,
 ) -> Response:
     """The detector side's long-poll: the next command for the camera's head (marked sent),
-    or 204 after `wait_s` with none."""
-    await run_in_threadpool(principal_now, request, "ingest")
+    or 204 after `wait_s` with none. The database is asked every 2 s, and at once when this
+    process queues a command for the camera; a poller that went away takes nothing."""
+    who = await run_in_threadpool(principal_now, request, "ingest")
     end = time.monotonic() + wait_s
-    while True:
-        got = await run_in_threadpool(_take, request, camera_id)
-        if got is not None:
-            return JSONResponse(CommandOut(**got).model_dump(mode="json"))
-        if time.monotonic() >= end or await request.is_disconnected():
-            return Response(status_code=204)
-        await asyncio.sleep(min(0.5, max(0.0, end - time.monotonic())))
+    with _poll_slot(who.identity, get_settings(request)):
+        while True:
+            if await request.is_disconnected():
+                return Response(status_code=204)
+            seen = commands.generation(camera_id)
+            got = await run_in_threadpool(_take, request, camera_id)
+            if got is not None:
+                return JSONResponse(CommandOut(**got).model_dump(mode="json"))
+            ask_at = min(end, time.monotonic() + DB_EVERY_S)
+            while time.monotonic() < ask_at and commands.generation(camera_id) == seen:
+                await asyncio.sleep(0.1)
+            if time.monotonic() >= end:
+                return Response(status_code=204)
 
 
 @router.post("/{camera_id}/commands/{command_id}/result", response_model=CommandOut)
@@ -274,4 +314,5 @@ def put_patrol(
     """Replace the camera's patrol; the detector side takes it with its next poll."""
     out = patrols.set_patrol(db, get_settings(request), camera_id, body.model_dump(), who.actor)
     db.commit()
+    commands.wake(camera_id)
     return out

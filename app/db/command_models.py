@@ -13,10 +13,14 @@ from app.db.base import Base, UTCDateTime, utcnow
 
 
 class CameraCommand(Base):
-    """One command: queued → sent (to a detector) → done | failed; or superseded / expired."""
+    """One command: queued → sent (to a detector) → done | failed (or lost: unreported); or
+    superseded / expired while queued."""
 
     __tablename__ = "camera_commands"
-    __table_args__ = (Index("ix_camera_commands_camera_status", "camera_id", "status"),)
+    __table_args__ = (
+        Index("ix_camera_commands_camera_status", "camera_id", "status"),
+        Index("ix_camera_commands_camera_kind_created", "camera_id", "kind", "created_at"),
+    )
 
     id: Mapped[int] = mapped_column(primary_key=True)
     camera_id: Mapped[int] = mapped_column(ForeignKey("cameras.id", ondelete="CASCADE"))

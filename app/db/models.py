@@ -201,16 +201,27 @@ class SiteTransformation(Base):
 
 
 def redact_url(url: str | None) -> str | None:
-    """A source URL without its user name, password and query (for answers and the audit)."""
+    """A source URL as it may be shown: scheme, host, port and path, without user name,
+    password, query or fragment, and with any path segment that names a password or user
+    cut (some cameras take them there); never raises."""
     if not url:
         return None
-    parts = urlsplit(url)
-    host = parts.hostname or ""
-    if parts.port:
-        host = f"{host}:{parts.port}"
+    try:
+        parts = urlsplit(url)
+        host = parts.hostname or ""
+        if ":" in host:
+            host = f"[{host}]"  # IPv6
+        if parts.port:
+            host = f"{host}:{parts.port}"
+    except ValueError:
+        return f"{url.split(':', 1)[0]}://***"
     if parts.username or parts.password:
         host = f"***@{host}"
-    return urlunsplit((parts.scheme, host, parts.path, "", ""))
+    secret = ("user", "pass", "pwd", "auth", "token", "key")
+    path = "/".join(
+        "***" if any(w in seg.lower() for w in secret) else seg for seg in parts.path.split("/")
+    )
+    return urlunsplit((parts.scheme, host, path, "", ""))
 
 
 class Camera(Base):

@@ -151,6 +151,8 @@ def run_demo(
             base_url=base, headers={"Authorization": f"Bearer {admin_key}"}, timeout=60
         ) as c:
             ids = ensure_site(c, world)
+            # the patrols as stored (edited on the dashboard in an earlier run, perhaps)
+            stored = [c.get(f"/api/v1/cameras/{cid}/patrol").json() for cid in ids.camera_ids]
         print(
             f"\nPitWatch demo: open {base}/\n"
             f"  sign in as supervisor / {creds['supervisor']}   (or admin / {creds['admin']})\n"
@@ -177,6 +179,8 @@ def run_demo(
             drift=drift,
             drift_after_s=drift_after_s,
         )
+        for k, patrol in enumerate(stored):
+            sim.set_patrol(k, patrol)
         # each tower obeys the server's "look there" moves and patrol edits through the
         # same command channel as `pitwatch detect --onvif` (its patrol on script time)
         controls = [

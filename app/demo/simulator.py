@@ -4,6 +4,7 @@ detections through the public HTTP API with an ingest key, as a real detector wo
 from __future__ import annotations
 
 import threading
+import time
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from typing import Any
@@ -36,6 +37,7 @@ class SimCamera:
     hold_from: Preset | None = None  # where it was when the command came
     hold_start: float = 0.0
     hold_until: float = 0.0
+    lock: threading.Lock = field(default_factory=threading.Lock)  # the tick and the streams
 
     def __post_init__(self) -> None:
         if not self.presets:
@@ -73,6 +75,9 @@ class SimCamera:
         PTZ on the way."""
         if self.holding(t):
             a, b, since = self.hold_from, self.hold, t - self.hold_start
+        elif self.hold is not None and 0 <= t - self.hold_until < PAN_S:
+            # back from a commanded view to the patrol
+            a, b, since = self.hold, self.pointing(t), t - self.hold_until
         else:
             i, since = self.preset_index(t)
             if len(self.presets) < 2:
@@ -98,12 +103,19 @@ class SimCamera:
             return v, background(world, v, scale=4), True
         p = self.pointing(t)
         key = (Preset(p.pan, p.tilt, p.zoom), err)
-        if key not in self.views:
+        with self.lock:
+            got = self.views.get(key)
+        if got is None:
             v = view(world, self.spec, p, pose_error=err)
-            self.views[key] = (v, background(world, v))
-            while len(self.views) > 16:  # commanded views come and go: keep the newest
-                self.views.pop(next(iter(self.views)), None)  # (live streams race)
-        return (*self.views[key], False)
+            got = (v, background(world, v))
+            with self.lock:
+                self.views[key] = got
+                # commanded views come and go: the oldest of them go first, the patrol's stay
+                patrol = {Preset(q.pan, q.tilt, q.zoom) for q in self.presets}
+                spare = [k for k in self.views if k[0] not in patrol and k != key]
+                while len(self.views) > 16 and spare:
+                    self.views.pop(spare.pop(0), None)
+        return (*got, False)
 
 
 def render(world: World, cam: SimCamera, fleet: list[Machine], t: float):  # type: ignore[no-untyped-def]
@@ -237,9 +249,17 @@ class CommandedHead:
         """Turn to the commanded native PTZ."""
         self.sim.look(self.k, ptz, hold_s)
 
-    def position(self) -> dict[str, Any] | None:
-        """The head's reading (the tower's ONVIF status when there are towers)."""
+    def position(self, timeout_s: float = 30.0) -> dict[str, Any] | None:
+        """The head's reading once it has turned to the commanded view (the tower's ONVIF
+        status when there are towers; after `timeout_s`, as it is)."""
         if self.sim.towers is not None:
-            return self.sim.towers[self.k].read()
+            tower, cam = self.sim.towers[self.k], self.sim.cams[self.k]
+            end = time.monotonic() + timeout_s
+            while time.monotonic() < end:
+                st = tower.read()
+                if cam.hold is not None and tower.target == cam.hold and not st["moving"]:
+                    return st
+                time.sleep(0.2)
+            return tower.read()
         p = self.sim.cams[self.k].pointing(self.sim.t_now)
         return {"pan": p.pan, "tilt": p.tilt, "zoom": p.zoom}

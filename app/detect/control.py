@@ -17,6 +17,8 @@ import httpx
 Log = Callable[..., None]
 POLL_S = 20.0  # long-poll this long per request
 ERROR_BACKOFF_S = (1.0, 30.0)  # after a failed poll: doubling from 1 s up to 30 s
+REPORT_TRIES = 4  # a result is sent again after 1, 2, 4 s (the server takes it once)
+PATROL_REFRESH_S = 300.0  # the patrol is read again this often (a new calibration's values)
 
 
 class Head(Protocol):
@@ -81,11 +83,17 @@ class Patrol:
     hold_until: float = 0.0  # a move holds the patrol until then
 
     def load(self, p: dict[str, Any], now: float) -> None:
-        """Take a new patrol; it starts from its first stop (after any hold)."""
+        """Take a new patrol. A patrol that was running goes on at the same stop number and
+        time (an edit does not yank the camera mid-dwell); a new or re-enabled one starts
+        from its first stop (after any hold)."""
+        was = self.enabled
         self.presets = list(p.get("presets") or [])
         self.enabled = bool(p.get("enabled")) and bool(self.presets)
         self.resume_after_s = float(p.get("resume_after_s", self.resume_after_s))
-        self.index, self.next_at = 0, now
+        if not was or not self.presets:
+            self.index, self.next_at = 0, now
+        else:
+            self.index %= len(self.presets)
 
     def due(self, now: float) -> dict[str, Any] | None:
         """The stop to move to now, if one is due (and advance)."""
@@ -144,7 +152,7 @@ class Controller:
         self.moved.set()
 
     def handle(self, cmd: dict[str, Any]) -> None:
-        """Carry out one command and report it."""
+        """Carry out one command and report it (the report retried: the server takes one)."""
         now = self.clock()
         try:
             if cmd["kind"] == "goto":
@@ -161,19 +169,45 @@ class Controller:
                 raise ValueError(f"unknown command kind {cmd['kind']!r}")
         except Exception as exc:  # any failure is reported; the loop goes on
             self.log(f"command {cmd.get('id')} failed: {exc}", file=sys.stderr)
-            self.channel.report(cmd["id"], False, str(exc)[:2000], None)
+            self._report(cmd["id"], False, str(exc)[:2000], None)
             return
-        self.channel.report(cmd["id"], True, None, self.head.position())
+        try:
+            where = self.head.position() if cmd["kind"] == "goto" else None
+        except Exception as exc:  # the move went out; where it ended is unknown
+            self.log(f"command {cmd.get('id')}: position unknown: {exc}", file=sys.stderr)
+            where = None
+        self._report(cmd["id"], True, None, where)
         self.done = [*self.done[-99:], cmd]
 
+    def _report(self, cid: int, ok: bool, error: str | None, ptz: dict[str, Any] | None) -> None:
+        """Send a result, again after 1, 2, 4 s while the server cannot be reached."""
+        for attempt in range(REPORT_TRIES):
+            try:
+                self.channel.report(cid, ok, error, ptz)
+                return
+            except httpx.HTTPStatusError as exc:
+                if exc.response.status_code < 500:
+                    self.log(f"command {cid}: result refused: {exc}", file=sys.stderr)
+                    return
+            except httpx.HTTPError:
+                pass
+            if self.stop_event.wait(2.0**attempt):
+                return
+        self.log(f"command {cid}: the result could not be sent", file=sys.stderr)
+
     def _run(self) -> None:
-        """Poll until stopped; failures back off and are logged once until they clear."""
+        """Poll until stopped; failures back off and are logged once until they clear; the
+        patrol is read again after an outage (an edit may have expired meanwhile) and every
+        PATROL_REFRESH_S."""
         backoff, failing = ERROR_BACKOFF_S[0], False
+        loaded_at = 0.0
         while not self.stop_event.is_set():
             try:
-                if not self._loaded:
+                if self.run_patrol and (
+                    not self._loaded or self.clock() - loaded_at >= PATROL_REFRESH_S
+                ):
                     self.patrol.load(self.channel.patrol(), self.clock())
-                    self._loaded = True
+                    self._loaded, loaded_at = True, self.clock()
                 stop = self.patrol.due(self.clock()) if self.run_patrol else None
                 if stop is not None:
                     self._move(
@@ -186,11 +220,12 @@ class Controller:
                 if failing:
                     self.log("command channel: reachable again", file=sys.stderr)
                 backoff, failing = ERROR_BACKOFF_S[0], False
-            except (httpx.HTTPError, RuntimeError) as exc:
+            except Exception as exc:  # a bad answer, a refused move: logged, never fatal
                 if self.stop_event.is_set():
                     return
                 if not failing:
                     self.log(f"command channel: {exc}; retrying", file=sys.stderr)
                 failing = True
+                self._loaded = not self.run_patrol  # read the patrol again once back
                 self.stop_event.wait(backoff)
                 backoff = min(ERROR_BACKOFF_S[1], backoff * 2)

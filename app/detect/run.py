@@ -146,10 +146,21 @@ class OnvifHead:
             raise ValueError("the command has no ONVIF values (its mapping cannot reach it)")
         self.cam.absolute_move(raw["pan"], raw["tilt"], raw["zoom"])
 
-    def position(self) -> dict[str, Any] | None:
-        """The head's reading now."""
+    def position(self, timeout_s: float = 20.0) -> dict[str, Any] | None:
+        """The head's reading once it has stopped moving (or after `timeout_s`, flagged)."""
+        end = time.monotonic() + timeout_s
+        time.sleep(0.2)  # a head may report the old position for a moment after the move
         st = self.cam.status()
-        return {"pan": st.pan, "tilt": st.tilt, "zoom": st.zoom, "space": "onvif"}
+        while st.moving and time.monotonic() < end:
+            time.sleep(0.2)
+            st = self.cam.status()
+        return {
+            "pan": st.pan,
+            "tilt": st.tilt,
+            "zoom": st.zoom,
+            "space": "onvif",
+            "moving": st.moving,
+        }
 
 
 class _Head:
@@ -244,18 +255,25 @@ def _loop(o: Options, det: Any, up: Uplink, head: _Head | None = None, control: 
                 or (f.captured_at - last_still_at).total_seconds() >= o.still_every_s
             )
         )
-        if moved_at is not None and not hold and head and head.clock() - moved_at >= o.settle_s:
-            still_due, moved_at = True, None
+        # the first settled frame after a commanded move is posted whatever the interval
+        settled = (
+            moved_at is not None and not hold and head and head.clock() - moved_at >= o.settle_s
+        )
+        if settled:
+            still_due = True
         if (
             ptz is not None
             and (objects or hold or still_due)
             and (
-                last_frame_at is None
+                settled
+                or last_frame_at is None
                 or (f.captured_at - last_frame_at).total_seconds() >= o.frame_interval_s
             )
         ):
             jpeg = cv2.imencode(".jpg", f.image, [cv2.IMWRITE_JPEG_QUALITY, 85])[1].tobytes()
             last_frame_at = f.captured_at
+            if settled:
+                moved_at = None
             if not hold:
                 last_still_at = f.captured_at
         if ptz is not None and (objects or jpeg is not None):

@@ -149,7 +149,25 @@ class PtzMapping:
         lo, hi = sorted((self.pan.min, self.pan.max))
         if hi - lo >= 359.999:  # a full turn: choose the equivalent pan inside the range
             pan = lo + (pan - lo) % 360.0
+        else:  # a head that turns less than a full turn: the equivalent pan it can reach
+            inside = lo + (pan - lo) % 360.0
+            if inside <= hi + 1e-9:
+                pan = inside
         return self.pan.invert(pan), self.tilt.invert(tilt), self.zoom.invert(zoom)
+
+    def out_of_reach(self, pan: float, tilt: float, zoom: float) -> str | None:
+        """The first axis (pan, tilt, zoom) whose reported value for these native readings
+        would be outside the head's declared range, or None when the head can go there."""
+        if self.space == "degrees":
+            return None
+        raw = self.to_raw(pan, tilt, zoom)
+        for name, value in zip(("pan", "tilt", "zoom"), raw, strict=True):
+            ax = getattr(self, name)
+            lo, hi = sorted((ax.raw_min, ax.raw_max))
+            span = (hi - lo) * TOLERANCE
+            if not lo - span <= value <= hi + span:
+                return name
+        return None
 
     @staticmethod
     def from_spaces(

@@ -85,7 +85,9 @@ def option_for(
         )
     intr, mount = to_models(cal)
     mapping = mapping_of(cal)
-    limits = (mapping.zoom.min, mapping.zoom.max) if mapping.space == "onvif" else None
+    # the head's zoom range; a head driven in degrees declares none: never under 1x
+    onvif = mapping.space == "onvif"
+    limits = (mapping.zoom.min, mapping.zoom.max) if onvif else (1.0, intr.zoom_range()[1])
     try:
         a = aim_at(intr, mount, cam.image_width, cam.image_height, p, width_m, limits)
         model = CameraModel.at_ptz(
@@ -101,17 +103,15 @@ def option_for(
         raw = None
     kw = {**common, "ptz": ptz, "raw": raw, "field_width_m": a.field_width_m}
     kw["zoom_clamped"] = a.zoom_clamped
-    if mapping.space == "onvif":
-        for axis in ("pan", "tilt"):
-            ax = getattr(mapping, axis)
-            lo, hi = sorted((ax.raw_min, ax.raw_max))
-            if raw is None or not lo - 1e-9 <= raw[axis] <= hi + 1e-9:
-                return no(
-                    "out_of_reach",
-                    f"{cam.name}'s head cannot {axis} to {ptz[axis]:.1f}° "
-                    f"(its range is {min(ax.min, ax.max):g}..{max(ax.min, ax.max):g}°)",
-                    **kw,
-                )
+    axis = mapping.out_of_reach(a.pan, a.tilt, a.zoom)
+    if axis is not None:
+        ax = getattr(mapping, axis)
+        return no(
+            "out_of_reach",
+            f"{cam.name}'s head cannot {axis} to {ptz[axis]:.1f} "
+            f"(its range is {min(ax.min, ax.max):g}..{max(ax.min, ax.max):g})",
+            **kw,
+        )
     pr = project(site, model, np.array([lon]), np.array([lat]), h)
     if a.centre_error_px > 2.0 or not pr.in_frame[0]:
         return no("behind", f"{cam.name}'s head cannot centre the point", **kw)
@@ -126,7 +126,11 @@ def options(
     """Every camera's option, the ones that can see first, least oblique (steepest) first."""
     cams = session.scalars(select(Camera).order_by(Camera.id)).all()
     out = [option_for(session, c, lon, lat, height, width_m) for c in cams]
-    return sorted(out, key=lambda o: (not o.can_see, -(o.depression_deg or -90.0), o.camera_id))
+
+    def steepest(o: Option) -> float:
+        return -(o.depression_deg if o.depression_deg is not None else -90.0)
+
+    return sorted(out, key=lambda o: (not o.can_see, steepest(o), o.camera_id))
 
 
 def best(opts: list[Option]) -> Option | None:

@@ -9,6 +9,7 @@ from typing import Any
 from sqlalchemy.orm import Session
 
 from app.config import Settings
+from app.errors import InvalidError
 from app.geo.errors import GeoError
 from app.services import commands
 from app.services.calibrations import active_calibration
@@ -45,8 +46,22 @@ def get_patrol(session: Session, camera_id: int, settings: Settings) -> dict[str
 def set_patrol(
     session: Session, settings: Settings, camera_id: int, patrol: dict[str, Any], actor: str
 ) -> dict[str, Any]:
-    """Store the patrol and queue it for the detector side."""
+    """Store the patrol and queue it for the detector side; a stop the head cannot reach
+    (its PTZ mapping's declared ranges) is a 422 naming it."""
     cam = get_camera(session, camera_id)
+    mapping = mapping_of(active_calibration(session, camera_id))
+    for i, p in enumerate(patrol.get("presets", [])):
+        try:
+            axis = mapping.out_of_reach(p["pan"], p["tilt"], p["zoom"])
+        except (GeoError, ValueError):
+            axis = "pan"
+        if axis is not None:
+            ax = getattr(mapping, axis)
+            raise InvalidError(
+                f"the head cannot {axis} to {p[axis]:g} (its range is "
+                f"{min(ax.min, ax.max):g}..{max(ax.min, ax.max):g})",
+                ["body", "presets", i, axis],
+            )
     cam.patrol = patrol
     full = with_raw(session, camera_id, patrol)
     commands.queue(session, settings, camera_id, "patrol", None, None, full, None, actor)

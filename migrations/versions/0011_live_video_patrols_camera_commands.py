@@ -51,6 +51,11 @@ def upgrade() -> None:
         batch_op.create_index(
             "ix_camera_commands_camera_status", ["camera_id", "status"], unique=False
         )
+        batch_op.create_index(
+            "ix_camera_commands_camera_kind_created",
+            ["camera_id", "kind", "created_at"],
+            unique=False,
+        )
 
     with op.batch_alter_table("cameras", schema=None) as batch_op:
         batch_op.add_column(sa.Column("live_url", sa.String(length=2000), nullable=True))
@@ -78,6 +83,7 @@ def downgrade() -> None:
         batch_op.drop_column("live_url")
 
     with op.batch_alter_table("camera_commands", schema=None) as batch_op:
+        batch_op.drop_index("ix_camera_commands_camera_kind_created")
         batch_op.drop_index("ix_camera_commands_camera_status")
 
     op.drop_table("camera_commands")

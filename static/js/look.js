@@ -18,8 +18,8 @@ import { revealCamera } from "./camera.js";
 const WIDTHS = [30, 60, 100, 200, 500]; // metres across the picture at the point
 const SNAP_PX = 12;
 const FOLLOW_MS = 1000;
-const FOLLOW_FOR_MS = 60000;
-const DONE = new Set(["done", "failed", "superseded", "expired"]);
+const FOLLOW_FOR_MS = 180000; // the command's time to be taken (60 s) and reported (120 s)
+const DONE = new Set(["done", "failed", "superseded", "expired", "lost"]);
 const look = { width: Number(localStorage.getItem("pw.lookWidth")) || 100, follow: null };
 let appState = null; // the app's shared state: show(tab), cameras, mines
 
@@ -71,7 +71,7 @@ async function follow(box, cmd) {
   look.follow = setInterval(async () => {
     if (Date.now() > until) { clearInterval(look.follow); return; }
     try {
-      const items = (await api(`/cameras/${cmd.camera_id}/commands?limit=10`)).items;
+      const items = (await api(`/cameras/${cmd.camera_id}/commands?limit=50`)).items;
       const c = items.find((i) => i.id === cmd.id);
       if (!c) return;
       setStatus(box, t(`look.status.${c.status}`, { camera: box.dataset.cameraName ?? "", error: c.error ?? "" }), c.status);
@@ -95,7 +95,10 @@ async function go(box, lat, lon, cameraId, target) {
     appState?.show?.("camera");
     revealCamera(appState, r.command.camera_id);
   } catch (e) {
-    setStatus(box, t("look.failed", { error: e.message }), "failed");
+    // a move a moment ago, or a camera that cannot see it (another user's change): in words
+    const why = e.status === 429 ? t("look.too_soon") : e.status === 409 ? t("look.cannot_now") : e.message;
+    setStatus(box, t("look.failed", { error: why }), "failed");
+    if (e.status === 409) fill(box, lat, lon, target); // what each camera can do now
   } finally {
     box.querySelectorAll("button").forEach((b) => { b.disabled = false; });
   }

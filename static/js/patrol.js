@@ -7,7 +7,7 @@ import { api } from "./api.js";
 import { el } from "./dom.js";
 import { t } from "./i18n.js";
 
-const panel = { id: null, gen: 0, patrol: null };
+const panel = { id: null, gen: 0, patrol: null }; // id: the camera whose patrol is shown
 
 function canOperate() { return document.body.classList.contains("can-operate"); }
 
@@ -30,7 +30,7 @@ function row(p, i, editable) {
     el("td", {}, input("zoom", num(p.zoom, 2), { min: 0.01 })),
     el("td", {}, input("dwell_s", Math.round(p.dwell_s), { min: 5, max: 86400, step: 1 })),
     el("td", {}, el("button", { type: "button", class: "patrol-remove", "aria-label": t("patrol.remove"),
-      onclick: () => { panel.patrol.presets.splice(i, 1); draw(); } }, "×")));
+      onclick: () => { keepEdits(); panel.patrol.presets.splice(i, 1); draw(); } }, "×")));
 }
 
 function read() {
@@ -48,6 +48,11 @@ function read() {
     enabled: box.querySelector("[name=enabled]").checked,
     resume_after_s: Number(box.querySelector("[name=resume_after_s]").value),
   };
+}
+
+// what was typed, kept before the table is drawn again
+function keepEdits() {
+  if (document.querySelector("#patrol-panel [name=enabled]")) panel.patrol = { ...panel.patrol, ...read() };
 }
 
 function say(text, state) {
@@ -68,8 +73,10 @@ async function save() {
 
 async function addCurrent() {
   try {
-    const f = await api(`/cameras/${panel.id}/frames/latest`);
-    if (panel.patrol.presets.length) panel.patrol = { ...panel.patrol, ...read() };
+    const id = panel.id;
+    const f = await api(`/cameras/${id}/frames/latest`);
+    if (id !== panel.id) return; // another camera is shown now
+    keepEdits();
     panel.patrol.presets.push({ name: t("patrol.new_name", { n: panel.patrol.presets.length + 1 }),
       pan: f.ptz.pan, tilt: f.ptz.tilt, zoom: f.ptz.zoom, dwell_s: 60 });
     draw();
@@ -108,11 +115,13 @@ function draw() {
 export async function showPatrol(id) {
   if (panel.id === id && panel.patrol) return;
   const gen = ++panel.gen;
-  panel.id = id;
+  // the previous camera's table goes at once: nothing is saved to the wrong camera
+  Object.assign(panel, { id: null, patrol: null });
+  document.getElementById("patrol-panel").hidden = true;
   try {
     const p = await api(`/cameras/${id}/patrol`);
     if (gen !== panel.gen) return;
-    panel.patrol = p;
+    Object.assign(panel, { id, patrol: p });
     draw();
   } catch {
     if (gen === panel.gen) document.getElementById("patrol-panel").hidden = true;

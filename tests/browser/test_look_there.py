@@ -1,9 +1,13 @@
 """ "Look there" end to end in `pitwatch demo`, in real Chromium (zh-CN, Asia/Shanghai): a
 click next to a licence corner snaps to it; the popup lists the cameras that can see it;
 pressing Tower A's button queues the move, the demo's tower takes it over its command
-channel and turns (its ONVIF head reports the new reading); the next settled frame shows
-the corner within 10 px of the picture's centre — measured with the demo's own renderer
-(the true camera), not with the server that aimed it."""
+channel and turns (its ONVIF head reports the new reading); at the PTZ of the next
+settled frame the renderer's forward camera model (the demo's truth: it draws the frames)
+puts the corner within 10 px of the picture's centre. That checks the server's inverse
+(app/geo/aim.py) and the whole chain — the PTZ mapping to ONVIF values, the head, its
+reading back in the frame — against the forward model; it shares that forward model with
+the server, so a wrong camera model would not show here (tests/test_look_there.py checks
+the aim against a geodesic computation instead)."""
 
 from __future__ import annotations
 

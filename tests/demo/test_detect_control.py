@@ -1,7 +1,8 @@
 """The detector side of "look there" against a real server and a simulated ONVIF head: a
 move clicked on the server reaches the head as AbsoluteMove through the calibration's PTZ
-mapping, the result comes back with the head's reading; the patrol runs, is held by the
-move and resumes after `resume_after_s`; a patrol edit reaches the detector."""
+mapping, the result comes back with the head's reading after it stopped; the patrol runs,
+is held by the move and resumes after `resume_after_s`; a patrol edit reaches the running
+detector without moving the head mid-dwell."""
 
 from __future__ import annotations
 
@@ -93,15 +94,24 @@ def test_look_there_moves_the_onvif_head(tmp_path: Path) -> None:
                 got = _until(done)
             except AssertionError:
                 raise AssertionError(c.get(f"/api/v1/cameras/{cid}/commands").json()) from None
-            assert got["result"]["space"] == "onvif"
-            _until(lambda: not head.status().moving)
+            # the result is the head's reading once it stopped: the command's ONVIF values
+            assert got["result"]["space"] == "onvif" and got["result"]["moving"] is False
             st = head.status()
             for axis in ("pan", "tilt", "zoom"):
                 assert getattr(st, axis) == pytest.approx(cmd["raw"][axis], abs=1e-6), axis
-            # the server maps the head's reading back to the aimed native PTZ
-            assert ctl.moved.is_set()
+                assert got["result"][axis] == pytest.approx(cmd["raw"][axis], abs=1e-6), axis
+            assert ctl.moved.is_set()  # the detect loop posts the next settled frame
             # after resume_after_s (2 s) the patrol goes on: to stop b (pan 260° = -100°)
             _until(lambda: abs(head.status().pan - (-100 / 180)) < 1e-6, timeout_s=15)
+            # an edit reaches the running detector; the head stays at its stop (mid-dwell)
+            time.sleep(2.1)  # one patrol change per 2 s per camera
+            edit = {
+                **patrol,
+                "presets": [{**p, "name": p["name"] + "2"} for p in patrol["presets"]],
+            }
+            assert c.put(f"/api/v1/cameras/{cid}/patrol", json=edit).status_code == 200
+            _until(lambda: ctl.patrol.presets and ctl.patrol.presets[0]["name"] == "a2")
+            assert abs(head.status().pan - (-100 / 180)) < 1e-6
         finally:
             ctl.stop()
             cam.close()
