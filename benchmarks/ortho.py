@@ -12,7 +12,9 @@ square Web Mercator extent around its footprint, `--side` pixels a side. Per run
 - jpeg: decoding the stored frame (the service does it for every new PNG);
 - cold total: jpeg + map + drape + png, what a request for a new view costs;
 - baseline: a plain per-pixel cv2.remap (INTER_LINEAR, float32 maps) of the same frame
-  through the same map precomputed, the floor of any drape; ratios are against it.
+  through the same map precomputed, the floor of any drape; ratios are against it;
+- peak memory: tracemalloc's peak over one more (untimed) map build, against the bytes of
+  the map it makes, and with the map built in one piece (`band_px` the whole image).
 
 numba's kernels are compiled (or loaded from its cache) by one untimed build first. Every
 figure is the median (min-max) over `--runs` runs; the short steps take the best of 5
@@ -26,6 +28,7 @@ import os
 import statistics
 import sys
 import time
+import tracemalloc
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -89,7 +92,18 @@ def one_run(v: Any, ext: ortho.Extent, jpeg: bytes) -> dict[str, Any]:
         "baseline": t_base,
         "levels": levels,
         "counts": smap.counts,
+        "map_mb": smap.nbytes / 2**20,
     }
+
+
+def peak_mb(fn: Callable[[], Any]) -> float:
+    """tracemalloc's peak (MB) over one call (numpy's buffers are traced)."""
+    tracemalloc.start()
+    try:
+        fn()
+        return tracemalloc.get_traced_memory()[1] / 2**20
+    finally:
+        tracemalloc.stop()
 
 
 def main() -> None:
@@ -122,6 +136,14 @@ def main() -> None:
     for lvl in (0, 1, 3, 6):
         ts = [r["levels"][lvl][0] for r in runs]
         print(f"{lvl} | {_fmt(ts, spec='.1f')} | {runs[-1]['levels'][lvl][1]}")
+    whole = ext.width * ext.height
+    banded = peak_mb(lambda: ortho.sampling_map(v.site, v.model, ext))
+    one = peak_mb(lambda: ortho.sampling_map(v.site, v.model, ext, band_px=whole))
+    own = runs[-1]["map_mb"]
+    print(
+        f"map peak memory: {banded:.0f} MB in bands of {ortho.BAND_PX} px, {one:.0f} MB in "
+        f"one piece, for a map of {own:.0f} MB ({banded / own:.1f}x and {one / own:.1f}x)"
+    )
     ok = statistics.median(r["total"] for r in runs) < 1.0
     print(f"cold full ortho under 1 s: {'met' if ok else 'NOT met'}")
 

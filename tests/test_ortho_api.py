@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from datetime import timedelta
+from datetime import datetime, timedelta
 
 import cv2
 import numpy as np
@@ -106,9 +106,17 @@ def test_ortho_png_matches_the_frame_and_is_cached(client: TestClient) -> None:
     r2 = client.get(f"/api/v1/cameras/{cid}/frames/{fid2}/ortho.png?zoom=12", headers=ADMIN)
     assert r2.headers["x-ortho-cache"] == "map" and _png(r2).shape == img.shape
     assert r2.headers["x-ortho-frame-id"] == fid2 and r2.headers["etag"] != etag
+    # a newer frame taken while the head slewed: "latest" stays on the newest still one
+    moving = _post(client, cid, t0() + timedelta(seconds=9), moving=True)
+    newest = client.get(f"/api/v1/cameras/{cid}/frames/latest", headers=ADMIN).json()
+    assert newest["frame_id"] == moving and newest["moving"] is True
+    latest = client.get(f"/api/v1/cameras/{cid}/frames/latest/ortho.png?zoom=12", headers=ADMIN)
+    assert latest.headers["x-ortho-frame-id"] == fid2 and latest.content == r2.content
+    meta = client.get(f"/api/v1/cameras/{cid}/frames/latest/ortho", headers=ADMIN).json()
+    assert meta["frame_id"] == fid2
     # by size: that many pixels on the longer side, the same ground
-    small = client.get(f"/api/v1/cameras/{cid}/frames/{fid}/ortho.png?size=300", headers=ADMIN)
-    assert max(_png(small).shape[:2]) == 300
+    small = client.get(f"/api/v1/cameras/{cid}/frames/{fid}/ortho.png?size=256", headers=ADMIN)
+    assert max(_png(small).shape[:2]) == 256
 
 
 def test_ortho_refusals_and_scopes(client: TestClient) -> None:
@@ -130,14 +138,12 @@ def test_ortho_refusals_and_scopes(client: TestClient) -> None:
         "/api/v1/cameras/999/frames/latest/ortho.png",
     ):
         assert client.get(path, headers=ADMIN).status_code == 404, path
-    # a frame of a camera without a calibration
-    r = client.post(
-        f"/api/v1/cameras/{other}/frames",
-        headers=ADMIN,
-        data={"captured_at": t0().isoformat(), **{k: str(v) for k, v in PTZ.items()}},
-        files={"file": ("f.jpg", _jpeg(), "image/jpeg")},
-    )
-    assert r.status_code == 201, r.text
+    # only a moving frame: no still frame to drape yet
+    _post(client, other, t0() + timedelta(seconds=1), moving=True)
+    r = client.get(f"/api/v1/cameras/{other}/frames/latest/ortho.png", headers=ADMIN)
+    assert r.status_code == 404 and "still frame" in r.json()["detail"]
+    # a still frame of a camera without a calibration
+    _post(client, other, t0())
     r = client.get(f"/api/v1/cameras/{other}/frames/latest/ortho.png", headers=ADMIN)
     assert r.status_code == 409 and "calibration" in r.json()["detail"]
     # bad zoom and size name their field
@@ -146,6 +152,9 @@ def test_ortho_refusals_and_scopes(client: TestClient) -> None:
         ("zoom=25", "zoom"),
         ("zoom=nan", "zoom"),
         ("zoom=abc", "zoom"),
+        ("zoom=12.5", "zoom"),  # whole zoom levels only
+        ("size=1000", "size"),  # 256, 512, 1024 or 2048 only
+        ("size=300", "size"),
         ("size=8", "size"),
         ("size=4096", "size"),
         ("size=1.5", "size"),
@@ -162,14 +171,57 @@ def test_ortho_refusals_and_scopes(client: TestClient) -> None:
     for scopes in (["read"], ["ingest"]):
         k = client.post("/api/v1/api-keys", headers=ADMIN, json={"name": "k", "scopes": scopes})
         keys[scopes[0]] = {"Authorization": f"Bearer {k.json()['key']}"}
-    url = f"{base}/{fid}/ortho.png?size=64"
+    url = f"{base}/{fid}/ortho.png?size=256"
     assert client.get(url).status_code == 401
     assert client.get(url, headers={"Authorization": "Bearer nope"}).status_code == 401
     assert client.get(url, headers=keys["ingest"]).status_code == 403
-    assert max(_png(client.get(url, headers=keys["read"])).shape[:2]) == 64
-    assert client.get(f"{base}/{fid}/ortho?size=64", headers=keys["ingest"]).status_code == 403
+    assert max(_png(client.get(url, headers=keys["read"])).shape[:2]) == 256
+    assert client.get(f"{base}/{fid}/ortho?size=256", headers=keys["ingest"]).status_code == 403
 
 
-def _jpeg() -> bytes:
-    """A plain 1920x1080 JPEG."""
-    return cv2.imencode(".jpg", np.full((1080, 1920, 3), 90, np.uint8))[1].tobytes()
+def test_cold_map_builds_wait_for_a_free_slot(
+    client: TestClient, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With the process's build slots all taken, a request that needs a new sampling map
+    answers 503 with Retry-After; cached maps and PNGs are still served; once a slot is
+    free the same request is built."""
+    site = make_site(client)
+    cid = site.camera_id
+    fid = post_frame(client, site, t0())
+    base = f"/api/v1/cameras/{cid}/frames"
+    monkeypatch.setattr(ortho_service, "BUILD_WAIT_S", 0.05)
+    cached = client.get(f"{base}/{fid}/ortho.png?size=256", headers=ADMIN)
+    assert cached.headers["x-ortho-cache"] == "miss"
+    slots = ortho_service.BUILD_SLOTS  # the real semaphore: two builds hold it
+    assert slots.acquire(timeout=10) and slots.acquire(timeout=10)
+    try:
+        for _ in range(2):  # nothing half-built is kept by a refusal
+            r = client.get(f"{base}/{fid}/ortho.png?size=512", headers=ADMIN)
+            assert r.status_code == 503, r.text
+            assert r.headers["retry-after"] == str(ortho_service.BUILD_RETRY_S)
+            assert "busy" in r.json()["detail"]
+        again = client.get(f"{base}/{fid}/ortho.png?size=256", headers=ADMIN)
+        assert again.headers["x-ortho-cache"] == "png" and again.content == cached.content
+        fid2 = post_frame(client, site, t0() + timedelta(seconds=5))  # the same PTZ
+        r = client.get(f"{base}/{fid2}/ortho.png?size=256", headers=ADMIN)
+        assert r.status_code == 200 and r.headers["x-ortho-cache"] == "map"
+    finally:
+        slots.release()
+        slots.release()
+    r = client.get(f"{base}/{fid}/ortho.png?size=512", headers=ADMIN)
+    assert r.status_code == 200 and r.headers["x-ortho-cache"] == "miss"
+    assert max(_png(r).shape[:2]) == 512
+
+
+def _post(client: TestClient, camera_id: int, t: datetime, moving: bool = False) -> str:
+    """Upload a plain 1920x1080 frame at PTZ (taken while slewing or not); its id."""
+    jpeg = cv2.imencode(".jpg", np.full((1080, 1920, 3), 90, np.uint8))[1].tobytes()
+    fields = {k: str(v) for k, v in PTZ.items()}
+    r = client.post(
+        f"/api/v1/cameras/{camera_id}/frames",
+        headers=ADMIN,
+        data={"captured_at": t.isoformat(), "moving": str(moving).lower(), **fields},
+        files={"file": ("f.jpg", jpeg, "image/jpeg")},
+    )
+    assert r.status_code == 201, r.text
+    return str(r.json()["frame_id"])

@@ -19,20 +19,27 @@ from app.services import ortho as ortho_service
 
 router = APIRouter(tags=["ortho"])
 FrameId = Annotated[str, Path(pattern=r"^[0-9a-f]{32}$")]
+# a few sizes and whole zoom levels only: each distinct one is a sampling map to build and
+# cache, so a reader cannot force a cold build on every request by varying them
+SIZES = (256, 512, 1024, MAX_SIDE)
 MapZoom = Annotated[
-    float | None,
-    Query(ge=0, le=24, description="Leaflet zoom level whose resolution to draw at"),
+    int | None,
+    Query(ge=0, le=24, description="Leaflet zoom level (whole) whose resolution to draw at"),
 ]
 Size = Annotated[
     int | None,
-    Query(ge=16, le=MAX_SIDE, description="pixels on the longer side, instead of zoom"),
+    Query(
+        description="pixels on the longer side, instead of zoom: 256, 512, 1024 or 2048",
+        json_schema_extra={"enum": list(SIZES)},
+    ),
 ]
 PNG_DOC = {
     200: {
         "content": {"image/png": {}},
         "description": "RGBA PNG, transparent where the ground is hidden, off the frame or "
         "out of range; X-Ortho-Bounds: south,west,north,east (degrees, EPSG:3857 image)",
-    }
+    },
+    503: {"description": "the process's map builds are all busy; Retry-After says when"},
 }
 
 
@@ -57,15 +64,17 @@ class OrthoOut(Out):
     png_url: str = Field(description="the PNG of this frame at the same zoom or size")
 
 
-def _choice(zoom: float | None, size: int | None) -> tuple[float | None, int | None]:
+def _choice(zoom: int | None, size: int | None) -> tuple[int | None, int | None]:
     """Zoom or size, not both (neither: 1024 pixels on the longer side)."""
     if zoom is not None and size is not None:
         raise InvalidError("give zoom or size, not both", ["query", "size"])
-    return (None if zoom is None else round(zoom, 2)), size
+    if size is not None and size not in SIZES:
+        raise InvalidError(f"size must be one of {', '.join(map(str, SIZES))}", ["query", "size"])
+    return zoom, size
 
 
 def _plan(
-    db: DB, camera_id: int, frame_id: str | None, zoom: float | None, size: int | None, s: Settings
+    db: DB, camera_id: int, frame_id: str | None, zoom: int | None, size: int | None, s: Settings
 ) -> ortho_service.Plan:
     zoom, size = _choice(zoom, size)
     return ortho_service.plan(db, camera_id, frame_id, zoom, size, s.max_future_s)
@@ -85,11 +94,11 @@ def _png(p: ortho_service.Plan, request: Request, cache: str) -> Response:
     return Response(png, media_type="image/png", headers={**headers, "X-Ortho-Cache": source})
 
 
-def _meta(p: ortho_service.Plan, zoom: float | None, size: int | None) -> dict[str, object]:
+def _meta(p: ortho_service.Plan, zoom: int | None, size: int | None) -> dict[str, object]:
     """An OrthoOut of a plan."""
     s, w, n, e = p.bounds
     f = p.frame
-    query = f"?zoom={zoom:g}" if zoom is not None else f"?size={size}" if size else ""
+    query = f"?zoom={zoom}" if zoom is not None else f"?size={size}" if size else ""
     return {
         "frame_id": f.id,
         "camera_id": f.camera_id,
@@ -116,7 +125,8 @@ def latest_ortho_png(
     zoom: MapZoom = None,
     size: Size = None,
 ) -> Response:
-    """The camera's newest frame draped on the terrain (never cached by the browser)."""
+    """The camera's newest still frame (not taken while the head was moving) draped on the
+    terrain (never cached by the browser)."""
     p = _plan(db, camera_id, None, zoom, size, settings)
     return _png(p, request, "no-store")
 
@@ -125,7 +135,7 @@ def latest_ortho_png(
 def latest_ortho(
     camera_id: Id, db: DB, _: Reader, settings: Cfg, zoom: MapZoom = None, size: Size = None
 ) -> dict[str, object]:
-    """Bounds and size of the newest frame's ortho image, and its PNG's address."""
+    """Bounds and size of the newest still frame's ortho image, and its PNG's address."""
     p = _plan(db, camera_id, None, zoom, size, settings)
     return _meta(p, *_choice(zoom, size))
 

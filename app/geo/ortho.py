@@ -39,6 +39,9 @@ MAX_SIDE = 2048  # pixels per side of a map image, at most
 NODE_PX = 16  # map pixels between exact pyproj nodes
 DEPTH_RAYS = 50_000  # about this many rays in the depth image
 OUT = -16.0  # map coordinate of a pixel left transparent (outside any frame)
+# map pixels built at once: a 2048² map of the demo peaks at 97 MB (its own 24 MB
+# included) against 612 MB in one piece, in no more time (benchmarks/ortho.py --side 2048)
+BAND_PX = 2**18
 
 
 def ground_resolution(zoom: float) -> float:
@@ -149,34 +152,39 @@ def _nodes(n: int, step: int) -> np.ndarray:
     return np.linspace(0.0, n - 1.0, max(2, math.ceil((n - 1) / step) + 1))
 
 
-def _upsample(vals: np.ndarray, ny: int, nx: int) -> np.ndarray:
-    """Separable bilinear interpolation of values on `_nodes` grids to every pixel."""
-    kj, ki = vals.shape
-
-    def weights(n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
-        f = np.arange(n) * ((k - 1) / max(n - 1, 1))
-        i0 = np.minimum(f.astype(np.int64), k - 2)
-        return i0, f - i0
-
-    i0, wi = weights(nx, ki)
-    j0, wj = weights(ny, kj)
-    cols = vals[:, i0] * (1 - wi) + vals[:, i0 + 1] * wi  # (kj, nx)
-    return cols[j0] * (1 - wj)[:, None] + cols[j0 + 1] * wj[:, None]
+def _weights(n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """For n pixels on a `_nodes` grid of k nodes: each pixel's node below and its weight."""
+    f = np.arange(n) * ((k - 1) / max(n - 1, 1))
+    i0 = np.minimum(f.astype(np.int64), k - 2)
+    return i0, f - i0
 
 
-def _ground(site: Site, ext: Extent) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per map pixel: ground offsets e, n from the camera and DEM height (NaN off the DEM)."""
-    ni, nj = _nodes(ext.width, NODE_PX), _nodes(ext.height, NODE_PX)
-    xs, ys = ext.x_at(ni), ext.y_at(nj)
-    lon, lat = mercator_to_lonlat(*np.meshgrid(xs, ys))
-    e, n = site.frame.lonlat_to_enu(lon.ravel(), lat.ravel())
-    gx, gy = site.frame.grid.link.from_wgs84(lon.ravel(), lat.ravel())
-    shape = lon.shape
-    up = [
-        _upsample(np.asarray(a, float).reshape(shape), ext.height, ext.width).ravel()
-        for a in (e, n, gx, gy)
-    ]
-    return up[0], up[1], site.frame.grid.sample(up[2], up[3])
+@dataclass(frozen=True)
+class _Ground:
+    """The lon/lat -> (e, n, DEM column, DEM row) transforms exact on the node grid and
+    interpolated along the rows already; `rows` interpolates a band down the columns."""
+
+    cols: np.ndarray  # (4, node rows, width)
+    height: int
+
+    @staticmethod
+    def of(site: Site, ext: Extent) -> _Ground:
+        """pyproj on the node grid of an extent, then bilinear along each node row."""
+        ni, nj = _nodes(ext.width, NODE_PX), _nodes(ext.height, NODE_PX)
+        lon, lat = mercator_to_lonlat(*np.meshgrid(ext.x_at(ni), ext.y_at(nj)))
+        e, n = site.frame.lonlat_to_enu(lon.ravel(), lat.ravel())
+        gx, gy = site.frame.grid.link.from_wgs84(lon.ravel(), lat.ravel())
+        vals = np.stack([np.asarray(a, float).reshape(lon.shape) for a in (e, n, gx, gy)])
+        i0, wi = _weights(ext.width, len(ni))
+        return _Ground(vals[:, :, i0] * (1 - wi) + vals[:, :, i0 + 1] * wi, ext.height)
+
+    def rows(self, site: Site, r0: int, r1: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per map pixel of rows r0..r1-1 (flattened): ground offsets e, n from the camera
+        and DEM height (NaN off the DEM)."""
+        j0, wj = _weights(self.height, self.cols.shape[1])
+        j0, wj = j0[r0:r1], wj[r0:r1, None]
+        up = [(c[j0] * (1 - wj) + c[j0 + 1] * wj).ravel() for c in self.cols]
+        return up[0], up[1], site.frame.grid.sample(up[2], up[3])
 
 
 def _lens_limits(model: CameraModel) -> tuple[float, float]:
@@ -236,7 +244,7 @@ class DepthImage:
 
 
 def visible(
-    site: Site, model: CameraModel, enu: np.ndarray, uv: np.ndarray, cap: float, rays: int
+    site: Site, depth: DepthImage, enu: np.ndarray, uv: np.ndarray, cap: float
 ) -> np.ndarray:
     """Which ground points (straight-ray ENU, their pixels in frame) the camera sees.
 
@@ -248,7 +256,6 @@ def visible(
         return np.zeros(0, bool)
     rng = np.linalg.norm(enu, axis=1)
     tol = np.maximum(1.5 * site.terrain.cell_m, 0.003 * rng)
-    depth = DepthImage.cast(site, model, cap * 1.02 + 2 * site.terrain.cell_m, rays)
     near, far = depth.span_at(uv)
     seen = rng <= near + tol
     unsure = np.flatnonzero(~seen & (rng <= far + tol))
@@ -265,35 +272,47 @@ def sampling_map(
     ext: Extent,
     max_range_m: float | None = None,
     depth_rays: int = DEPTH_RAYS,
+    band_px: int = BAND_PX,
 ) -> SamplingMap:
     """For each map pixel, the frame pixel that shows its ground point: in front of the
-    camera, in the frame, within range (the site's by default) and not hidden."""
+    camera, in the frame, within range (the site's by default) and not hidden. Built in
+    bands of whole rows of about `band_px` pixels (the same maps, a bounded peak memory)."""
     cap = site.max_range_m if max_range_m is None else float(max_range_m)
-    e, n, h = _ground(site, ext)
-    total = e.size
-    dist = np.hypot(e, n)
-    cand = np.flatnonzero(np.isfinite(h) & (dist <= cap) & (dist >= site.min_range_m))
-    enu = straight_enu(site, e[cand], n[cand], h[cand])
-    cam = enu @ model.r.T
+    ground = _Ground.of(site, ext)
     lx, ly = _lens_limits(model)
-    z = cam[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        front = (z > 1e-6) & (np.abs(cam[:, 0]) <= lx * z) & (np.abs(cam[:, 1]) <= ly * z)
-    cand, enu = cand[front], enu[front]
-    uv, _ = model.project_enu(enu)
-    inside = model.in_frame(uv)
-    cand, enu, uv = cand[inside], enu[inside], uv[inside]
-    counts = {"pixels": total, "in_frame": int(len(cand))}
-    seen = visible(site, model, enu, uv, cap, depth_rays)
-    cand, uv = cand[seen], uv[seen]
-    counts["visible"] = int(len(cand))
-    mx = np.full(total, OUT, np.float32)
-    my = np.full(total, OUT, np.float32)
-    # clamped into the pixel centres' span: linear sampling never mixes in the border
-    mx[cand] = np.clip(uv[:, 0], 0, model.width - 1)
-    my[cand] = np.clip(uv[:, 1], 0, model.height - 1)
-    shape = (ext.height, ext.width)
-    m1, m2 = cv2.convertMaps(mx.reshape(shape), my.reshape(shape), cv2.CV_16SC2)
+    depth: DepthImage | None = None  # cast once, when a band first has a point in frame
+    m1 = np.empty((ext.height, ext.width, 2), np.int16)
+    m2 = np.empty((ext.height, ext.width), np.uint16)
+    counts = {"pixels": ext.width * ext.height, "in_frame": 0, "visible": 0}
+    step = max(1, band_px // ext.width)
+    for r0 in range(0, ext.height, step):
+        r1 = min(ext.height, r0 + step)
+        e, n, h = ground.rows(site, r0, r1)
+        dist = np.hypot(e, n)
+        cand = np.flatnonzero(np.isfinite(h) & (dist <= cap) & (dist >= site.min_range_m))
+        enu = straight_enu(site, e[cand], n[cand], h[cand])
+        cam = enu @ model.r.T
+        z = cam[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            front = (z > 1e-6) & (np.abs(cam[:, 0]) <= lx * z) & (np.abs(cam[:, 1]) <= ly * z)
+        cand, enu = cand[front], enu[front]
+        uv, _ = model.project_enu(enu)
+        inside = model.in_frame(uv)
+        cand, enu, uv = cand[inside], enu[inside], uv[inside]
+        counts["in_frame"] += len(cand)
+        if len(cand) and depth is None:
+            depth = DepthImage.cast(site, model, cap * 1.02 + 2 * site.terrain.cell_m, depth_rays)
+        if depth is not None:
+            seen = visible(site, depth, enu, uv, cap)
+            cand, uv = cand[seen], uv[seen]
+        counts["visible"] += len(cand)
+        mx = np.full(e.size, OUT, np.float32)
+        my = np.full(e.size, OUT, np.float32)
+        # clamped into the pixel centres' span: linear sampling never mixes in the border
+        mx[cand] = np.clip(uv[:, 0], 0, model.width - 1)
+        my[cand] = np.clip(uv[:, 1], 0, model.height - 1)
+        shape = (r1 - r0, ext.width)
+        m1[r0:r1], m2[r0:r1] = cv2.convertMaps(mx.reshape(shape), my.reshape(shape), cv2.CV_16SC2)
     return SamplingMap(ext, m1, m2, (model.width, model.height), counts)
 
 

@@ -140,9 +140,15 @@ def get_frame(session: Session, frame_id: str) -> Frame:
     return get_or_404(session, Frame, frame_id, "frame")
 
 
-def latest_frame(session: Session, camera_id: int, max_future_s: float) -> Frame:
-    """The newest frame of a camera (by capture time, bounded by the server's clock) or 404."""
-    f = session.scalar(_newest(camera_id, datetime.now(UTC), max_future_s).limit(1))
+def latest_frame(
+    session: Session, camera_id: int, max_future_s: float, still: bool = False
+) -> Frame:
+    """The newest frame of a camera (by capture time, bounded by the server's clock; with
+    `still`, the newest taken while the head was not moving) or 404."""
+    q = _newest(camera_id, datetime.now(UTC), max_future_s)
+    if still:
+        q = q.where(Frame.moving.is_(False))
+    f = session.scalar(q.limit(1))
     if f is None:
-        raise NotFoundError(f"camera {camera_id} has no frame yet")
+        raise NotFoundError(f"camera {camera_id} has no {'still ' if still else ''}frame yet")
     return f

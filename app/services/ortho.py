@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session
 
 from app.db.frame_models import Frame
 from app.db.models import Camera, Dem
-from app.errors import ConflictError, InvalidError, NotFoundError
+from app.errors import ConflictError, InvalidError, NotFoundError, UnavailableError
 from app.geo import images, ortho
 from app.geo.errors import GeoError
 from app.geo.overlay import footprint
@@ -31,6 +31,12 @@ from app.services.views import View, camera_position, view_of
 PNG_LEVEL = 1
 MAP_CACHE_BYTES = 256 * 2**20
 PNG_CACHE_BYTES = 64 * 2**20
+# a cold 2048² sampling map costs about 3 s of CPU and 100 MB at its peak: at most this
+# many are built at once per process; a request that gets no slot within BUILD_WAIT_S
+# answers 503 with Retry-After (cached maps and PNGs need no slot)
+BUILD_SLOTS = threading.BoundedSemaphore(2)
+BUILD_WAIT_S = 1.0
+BUILD_RETRY_S = 2
 
 
 class ByteLRU:
@@ -124,10 +130,11 @@ class Plan:
 def _frame(
     session: Session, camera_id: int, frame_id: str | None, max_future_s: float
 ) -> tuple[Camera, Frame]:
-    """The camera and its frame (its newest without an id); 404 for another camera's frame."""
+    """The camera and its frame (without an id its newest still one: a slewing head's
+    picture is blurred and its PTZ uncertain); 404 for another camera's frame."""
     cam = get_camera(session, camera_id)
     if frame_id is None:
-        return cam, frame_service.latest_frame(session, camera_id, max_future_s)
+        return cam, frame_service.latest_frame(session, camera_id, max_future_s, still=True)
     f = frame_service.get_frame(session, frame_id)
     if f.camera_id != camera_id:
         raise NotFoundError(f"frame {frame_id} is not a frame of camera {camera_id}")
@@ -138,7 +145,7 @@ def plan(
     session: Session,
     camera_id: int,
     frame_id: str | None,
-    zoom: float | None,
+    zoom: int | None,
     size: int | None,
     max_future_s: float,
 ) -> Plan:
@@ -171,8 +178,18 @@ def plan(
 
 
 def _build_map(p: Plan) -> tuple[ortho.SamplingMap, int]:
-    """The sampling map of a plan's view and extent, with its size."""
-    smap = ortho.sampling_map(p.view.site, p.view.model, p.extent)
+    """The sampling map of a plan's view and extent, with its size, built in one of the
+    process's build slots (503 when none is free soon)."""
+    slots = BUILD_SLOTS  # the one acquired is the one released
+    if not slots.acquire(timeout=BUILD_WAIT_S):
+        raise UnavailableError(
+            "the server is busy drawing other frames on the map; try again shortly",
+            BUILD_RETRY_S,
+        )
+    try:
+        smap = ortho.sampling_map(p.view.site, p.view.model, p.extent)
+    finally:
+        slots.release()
     return smap, smap.nbytes
 
 

@@ -2,7 +2,9 @@
 // app/api/ortho.py): one image overlay per camera in a pane of its own, over the base map and
 // under the overlay pane where the licences, zones, footprints and detections are drawn.
 // A still frame's camera.frame event (the live stream, through app.js's "pw:event") brings
-// its picture; the resolution follows the map's zoom (fetched again after zooming, debounced).
+// its picture; the resolution follows the map's zoom (fetched again after zooming, debounced;
+// the server takes whole zoom levels only). "latest" is the newest still frame, server-side.
+// A 503 (the server's map builds busy) is tried again after its Retry-After.
 // Off by default; the layer switch and the opacity slider are remembered per browser.
 import * as L from "/static/vendor/leaflet/leaflet-src.esm.js";
 import { el } from "./dom.js";
@@ -13,12 +15,13 @@ const STORE_ON = "pitwatch.drape.on";
 const STORE_OPACITY = "pitwatch.drape.opacity";
 const ZOOM_WAIT_MS = 400; // after the last zoom step
 const MAX_ZOOM = 18; // finer than a frame's own pixels is no use (the server caps at 2048 px)
+const RETRY_MAX_S = 30;
 
 let map;
 let state;
 let group;
 let slider;
-const shown = new Map(); // camera id -> { overlay, url, key, busy, again }
+const shown = new Map(); // camera id -> { overlay, url, key, frameId, busy, again, retry }
 
 function load(key, fallback) {
   try { return localStorage.getItem(key) ?? fallback; } catch { return fallback; } // storage may be off
@@ -83,9 +86,11 @@ function refreshAll() {
 // camera at a time, the latest wish served after it
 async function refresh(cameraId, frameId) {
   let entry = shown.get(cameraId);
-  if (!entry) { entry = { overlay: null, url: null, key: null, frameId: null, busy: false, again: undefined }; shown.set(cameraId, entry); }
+  if (!entry) { entry = { overlay: null, url: null, key: null, frameId: null, busy: false, again: undefined, retry: null }; shown.set(cameraId, entry); }
   if (entry.busy) { entry.again = frameId; return; }
-  const zoom = Math.min(Math.round(map.getZoom()), MAX_ZOOM);
+  clearTimeout(entry.retry); // this wish replaces one waiting to be tried again
+  entry.retry = null;
+  const zoom = Math.max(0, Math.min(Math.round(map.getZoom()), MAX_ZOOM)); // a whole level
   if (frameId && entry.key === `${frameId}@${zoom}`) return; // already shown
   entry.busy = true;
   try {
@@ -94,6 +99,7 @@ async function refresh(cameraId, frameId) {
     if (!r.ok) {
       // no frame yet, no calibration, or a view of the sky only: nothing to drape
       if ([404, 409].includes(r.status)) drop(cameraId);
+      if ([429, 503].includes(r.status)) retryLater(cameraId, frameId, r.headers.get("Retry-After"));
       return;
     }
     const b = (r.headers.get("X-Ortho-Bounds") ?? "").split(",").map(Number);
@@ -126,9 +132,20 @@ async function refresh(cameraId, frameId) {
   }
 }
 
+// the same wish again after the server's Retry-After (seconds), unless another comes first
+function retryLater(cameraId, frameId, after) {
+  const entry = shown.get(cameraId);
+  const s = Number(after);
+  const wait = Math.min(Number.isFinite(s) && s > 0 ? s : 2, RETRY_MAX_S) * 1000;
+  entry.retry = setTimeout(() => {
+    if (map.hasLayer(group) && shown.get(cameraId) === entry) refresh(cameraId, frameId);
+  }, wait);
+}
+
 function drop(cameraId) {
   const entry = shown.get(cameraId);
   if (!entry) return;
+  clearTimeout(entry.retry);
   entry.overlay?.remove();
   if (entry.url) URL.revokeObjectURL(entry.url);
   shown.delete(cameraId);

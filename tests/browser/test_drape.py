@@ -1,8 +1,10 @@
 """The frame on the map in real Chromium: the layer switch, the draped picture in its pane
-under the licences, the opacity slider remembered, a new frame draped live."""
+under the licences, the opacity slider remembered, a new frame draped live, a slewing
+head's frame never draped, whole zoom levels asked for."""
 
 from __future__ import annotations
 
+import re
 from datetime import timedelta
 from pathlib import Path
 
@@ -10,8 +12,9 @@ import httpx
 
 from tests.browser.conftest import SHOTS, sign_in
 from tests.conftest import ADMIN
-from tests.ingest_helpers import make_site, post_frame, t0
+from tests.ingest_helpers import jpeg, make_site, post_frame, t0
 from tests.servers import running_server, server_env
+from tests.test_spatial_api import PTZ
 
 USER, PASSWORD = "root", "a long enough password"
 IMG = ".leaflet-drape-pane img.drape-image"
@@ -33,6 +36,8 @@ def test_drape_layer_opacity_and_live_frame(browser, tmp_path: Path) -> None:  #
         errors: list[str] = []
         page.on("pageerror", lambda e: errors.append(str(e)))
         page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+        asked: list[str] = []
+        page.on("request", lambda q: asked.append(q.url) if "/ortho.png" in q.url else None)
         sign_in(page, base, USER, PASSWORD)
         assert page.locator(IMG).count() == 0  # off by default
         page.hover(".leaflet-control-layers")
@@ -60,12 +65,26 @@ def test_drape_layer_opacity_and_live_frame(browser, tmp_path: Path) -> None:  #
         fid2 = post_frame(c, site, t0() + timedelta(seconds=10))
         page.locator(f"{IMG}[data-frame='{fid2}']").wait_for(state="attached", timeout=30000)
         assert page.locator(IMG).count() == 1
+        # a newer frame taken while the head slewed is not draped, nor after a reload
+        r = c.post(
+            f"/api/v1/cameras/{site.camera_id}/frames",
+            headers=ADMIN,
+            data={
+                "captured_at": (t0() + timedelta(seconds=20)).isoformat(),
+                "moving": "true",
+                **{k: str(v) for k, v in PTZ.items()},
+            },
+            files={"file": ("f.jpg", jpeg(), "image/jpeg")},
+        )
+        assert r.status_code == 201 and r.json()["moving"] is True, r.text
         # a reload keeps the layer on and the opacity
         page.reload()
         page.wait_for_selector("body[data-ready='1']", timeout=15000)
         page.locator(f"{IMG}[data-frame='{fid2}']").wait_for(state="attached", timeout=30000)
         assert page.locator("#drape-opacity").input_value() == "30"
         assert float(page.locator(IMG).evaluate("i => i.style.opacity")) == 0.3
+        assert page.locator(IMG).count() == 1
+        assert asked and all(re.search(r"\?zoom=\d+$", u) for u in asked), asked
         page.hover(".leaflet-control-layers")
         page.get_by_label("Camera pictures on the terrain").uncheck()
         assert page.locator(IMG).count() == 0 and page.locator("#drape-opacity").count() == 0

@@ -177,7 +177,13 @@ def test_ground_behind_a_ridge_is_transparent() -> None:
         Intrinsics.linear(900.0, 900.0, 639.5, 359.5), Mount(), 0.0, -5.0, 1.0, 1280, 720
     )
     ext = ortho.extent_for(footprint(site, model), zoom=15)
-    out = ortho.drape(np.full((720, 1280, 3), 200, np.uint8), ortho.sampling_map(site, model, ext))
+    smap = ortho.sampling_map(site, model, ext)
+    # built in bands of rows (7 rows, the last one short) or in one piece: the same maps
+    one = ortho.sampling_map(site, model, ext, band_px=ext.width * ext.height)
+    banded = ortho.sampling_map(site, model, ext, band_px=ext.width * 7 + 3)
+    assert ext.height % 7 and ext.height > 70 and one.counts == banded.counts == smap.counts
+    assert np.array_equal(one.map1, banded.map1) and np.array_equal(one.map2, banded.map2)
+    out = ortho.drape(np.full((720, 1280, 3), 200, np.uint8), smap)
     alpha = out[..., 3]
     # distance north of the camera of each map row, along the camera's meridian column
     x_cam = TO_MERC.transform(lon0, lat0)[0]
