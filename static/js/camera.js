@@ -145,7 +145,10 @@ export function mayHaveFrame(c) {
   return Boolean(c?.last_activity_at) || framed.has(c?.id);
 }
 
-export function ptzKey(ptz) { return `${ptz.pan}/${ptz.tilt}/${ptz.zoom}`; }
+// a PTZ as a key, rounded to 0.01° pan / tilt and 0.01 zoom: a head's jitter below that is
+// the same view (the same overlay, mark and caption)
+const hundredths = (x) => Math.round(x * 100) / 100 + 0; // + 0: no "-0"
+export function ptzKey(ptz) { return `${hundredths(ptz.pan)}/${hundredths(ptz.tilt)}/${hundredths(ptz.zoom)}`; }
 
 // mark a map point in camera `cameraId`'s picture; null clears it
 export function setMark(m) {

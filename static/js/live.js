@@ -4,13 +4,16 @@
 // on the view's canvas with the overlay of its own PTZ (fetched again only when the PTZ
 // changes) and the boxes of the detections of its moment (boxesAt: matched by capture
 // time, held at most HOLD_MS, none from before the last PTZ change).
-// A slow page skips pictures: only the newest one waiting is decoded.
+// A slow page skips pictures: only the newest one waiting is decoded. The badge says
+// "stale" when no picture came for 2 frame intervals, and keeps an X-Live-Error part's
+// error until a newer picture arrives.
 //
 // The stream runs only while the single view of that camera is on screen: a camera switch,
 // the grid, another tab, a hidden browser tab or the "Live" switch turned off aborts the
 // fetch, so that the server's viewer count drops and an unwatched camera is not streamed.
 // What is drawn is on the canvas for tests: data-live="1", data-live-seq,
-// data-live-captured-at, data-live-ptz (JSON native pan/tilt/zoom).
+// data-live-captured-at, data-live-ptz (JSON native pan/tilt/zoom), data-live-overlay
+// (ptzKey of the overlay drawn, "" when none), data-boxes.
 import { api } from "./api.js";
 import { el } from "./dom.js";
 import { t } from "./i18n.js";
@@ -18,6 +21,8 @@ import { drawDetections, drawMark, drawOverlay, getMark, ptzKey, scaleFor, showC
 
 const STORE = "pitwatch.camera.live"; // "0": the switch was turned off in this browser
 const CRLF2 = new Uint8Array([13, 10, 13, 10]);
+const MAX_PART = 20 * 1024 * 1024; // a part declaring more is an error, not a buffer
+const MAX_HEAD = 16384; // a part's delimiter and headers
 const RETRY_MS = [1000, 2000, 5000, 10000];
 const live = {
   state: null,
@@ -30,6 +35,9 @@ const live = {
   overlayWanted: null, // the ptz whose overlay is on its way
   dets: [],
   detTimer: null,
+  newestAt: null, // X-Captured-At (ms) of the newest picture part of this stream
+  drawnAt: 0, // Date.now() when the last picture was drawn
+  staleTimer: null,
   badgeAt: 0,
   attempt: 0, // failed connections in a row
   resume: null, // the camera to stream again when the browser tab is shown
@@ -103,11 +111,15 @@ export function syncLive(state, id) {
 export function stopLive() {
   live.ctrl?.abort();
   clearTimeout(live.detTimer);
-  Object.assign(live, { id: null, ctrl: null, pending: null, dets: [], overlayWanted: null, ptzKey: null, ptzSince: 0 });
+  clearInterval(live.staleTimer);
+  Object.assign(live, {
+    id: null, ctrl: null, pending: null, dets: [], overlayWanted: null, ptzKey: null, ptzSince: 0,
+    newestAt: null, drawnAt: 0, staleTimer: null,
+  });
   if (live.shows !== null) {
     live.shows = null;
     const c = canvas();
-    for (const k of ["live", "liveSeq", "liveCapturedAt", "livePtz"]) delete c.dataset[k];
+    for (const k of ["live", "liveSeq", "liveCapturedAt", "livePtz", "liveOverlay"]) delete c.dataset[k];
     document.getElementById("cam-view").classList.remove("cam-live");
   }
   say("");
@@ -115,17 +127,58 @@ export function stopLive() {
 
 function start(id) {
   const ctrl = new AbortController();
-  Object.assign(live, { id, ctrl });
+  clearInterval(live.staleTimer);
+  Object.assign(live, { id, ctrl, newestAt: null, staleTimer: setInterval(checkStale, 250) });
   live.overlays.clear();
   say(t("live.connecting"), "connecting");
-  loadDetections(id, ctrl.signal);
+  // the detections are loaded when the first picture arrives (their window is its time)
   read(id, ctrl.signal).catch((e) => {
-    if (ctrl.signal.aborted || live.ctrl !== ctrl) return;
+    const stopped = ctrl.signal.aborted;
+    ctrl.abort(); // a failed parse must not leave the response open (a viewer on the server)
+    if (stopped || live.ctrl !== ctrl) return;
     if (e.status === 409 || e.status === 404) return stopLive(); // no source (any more)
     say(t("live.error", { error: e.message }), "error");
     const wait = RETRY_MS[Math.min(live.attempt++, RETRY_MS.length - 1)];
     setTimeout(() => { if (live.ctrl === ctrl && !document.hidden) start(id); }, wait);
   });
+}
+
+function checkStale() {
+  // no picture for 2 frame intervals: the badge says so (an error badge is kept)
+  const state = badge().dataset.state;
+  if (live.id === null || live.shows !== live.id || !live.drawnAt || (state !== "live" && state !== "stale")) return;
+  const fps = live.state?.cameras?.get(live.id)?.live_max_fps || 5;
+  const age = Date.now() - live.drawnAt;
+  if (age > 2000 / fps) say(t("live.stale", { s: (age / 1000).toFixed(1) }), "stale");
+}
+
+// the bytes received and not yet parsed: one buffer, its capacity doubled when full
+class Bytes {
+  constructor() { this.buf = new Uint8Array(65536); this.start = 0; this.end = 0; }
+  get length() { return this.end - this.start; }
+  view() { return this.buf.subarray(this.start, this.end); }
+  take(n) { this.start += n; }
+  push(chunk) {
+    if (this.end + chunk.length > this.buf.length) { // the unread bytes moved to the front
+      const need = this.length + chunk.length;
+      let cap = this.buf.length;
+      while (cap < need) cap *= 2;
+      if (cap === this.buf.length) this.buf.copyWithin(0, this.start, this.end);
+      else { const next = new Uint8Array(cap); next.set(this.view()); this.buf = next; }
+      this.end = this.length;
+      this.start = 0;
+    }
+    this.buf.set(chunk, this.end);
+    this.end += chunk.length;
+  }
+}
+
+function malformed(why) { return new Error(t("live.malformed", { why })); }
+
+function startsWith(buf, pat, at) {
+  if (buf.length < at + pat.length) return false;
+  for (let j = 0; j < pat.length; j++) if (buf[at + j] !== pat[j]) return false;
+  return true;
 }
 
 function indexOf(buf, pat, from = 0) {
@@ -143,32 +196,52 @@ async function read(id, signal) {
     try { detail = (await r.json()).detail; } catch { /* not JSON */ }
     throw Object.assign(new Error(String(detail)), { status: r.status });
   }
+  const m = /boundary="?([^";,\s]+)"?/i.exec(r.headers.get("content-type") ?? "");
+  if (!m) throw malformed("Content-Type");
+  const mark = new TextEncoder().encode(`--${m[1]}`); // the delimiter line (RFC 2046)
   const reader = r.body.getReader();
   const text = new TextDecoder();
-  let buf = new Uint8Array(0);
+  const bytes = new Bytes();
+  let head = null; // the headers of the part whose body is awaited
+  let n = 0;
   for (;;) {
     const { value, done } = await reader.read();
     if (done) throw new Error(t("live.ended"));
-    const joined = new Uint8Array(buf.length + value.length);
-    joined.set(buf);
-    joined.set(value, buf.length);
-    buf = joined;
-    for (;;) { // every whole part: headers, then Content-Length bytes
-      const end = indexOf(buf, CRLF2);
-      if (end < 0) break;
-      const head = {};
-      for (const line of text.decode(buf.subarray(0, end)).split("\r\n")) {
-        const i = line.indexOf(":");
-        if (i > 0) head[line.slice(0, i).trim().toLowerCase()] = line.slice(i + 1).trim();
+    bytes.push(value);
+    for (;;) { // every whole part: "--boundary", headers, then Content-Length bytes
+      if (!head) {
+        const b = bytes.view();
+        let i = 0;
+        while (i < b.length && (b[i] === 13 || b[i] === 10)) i++; // the line end of the part before
+        const end = indexOf(b, CRLF2, i);
+        if (end < 0) {
+          if (b.length - i > MAX_HEAD) throw malformed("headers");
+          if (b.length - i >= mark.length && !startsWith(b, mark, i)) throw malformed("boundary");
+          break;
+        }
+        if (!startsWith(b, mark, i)) throw malformed("boundary");
+        if (b[i + mark.length] === 45) throw new Error(t("live.ended")); // "--boundary--": the last
+        head = {};
+        for (const line of text.decode(b.subarray(i + mark.length, end)).split("\r\n")) {
+          const k = line.indexOf(":");
+          if (k > 0) head[line.slice(0, k).trim().toLowerCase()] = line.slice(k + 1).trim();
+        }
+        n = Number(head["content-length"]);
+        if (!Number.isInteger(n) || n < 0 || n > MAX_PART) throw malformed("Content-Length");
+        bytes.take(end + 4);
       }
-      const n = Number(head["content-length"]);
-      if (!Number.isInteger(n) || n < 0) throw new Error(t("live.ended"));
-      if (buf.length < end + 4 + n) break;
-      const body = buf.slice(end + 4, end + 4 + n);
-      buf = buf.slice(end + 4 + n);
-      if (head["x-live-error"]) say(t("live.error", { error: head["x-live-error"] }), "error");
-      else if ((head["content-type"] ?? "").startsWith("image/")) {
-        live.pending = { head, body };
+      if (bytes.length < n) break;
+      const body = bytes.view().slice(0, n);
+      bytes.take(n);
+      const h = head;
+      head = null;
+      if (h["x-live-error"]) say(t("live.error", { error: h["x-live-error"] }), "error");
+      else if ((h["content-type"] ?? "").startsWith("image/")) {
+        const at = Date.parse(h["x-captured-at"]);
+        const first = live.newestAt === null;
+        if (Number.isFinite(at)) live.newestAt = Math.max(live.newestAt ?? at, at);
+        if (first && live.newestAt !== null) loadDetections(id, signal);
+        live.pending = { head: h, body };
         if (!live.decoding) decode(id, signal);
       }
     }
@@ -223,8 +296,9 @@ function overlayFor(id, ptz, signal) {
 }
 
 function loadDetections(id, signal) {
-  // the camera's detections of the last minute (again when it reports new ones)
-  const since = new Date(Date.now() - 60000).toISOString();
+  // the camera's detections of the minute before its newest picture (again when it reports
+  // new ones): the picture's capture time, not this browser's clock, which may be off
+  const since = new Date((live.newestAt ?? Date.now()) - 60000).toISOString();
   api(`/detections?${new URLSearchParams({ camera_id: id, since, limit: 200 })}`, { signal })
     .then((page) => { if (live.id === id) live.dets = page.items; })
     .catch(() => { /* no boxes until the next try */ });
@@ -271,9 +345,10 @@ function draw(id, head, bmp, signal) {
   const at = head["x-captured-at"];
   const time = Date.parse(at);
   let dets = [];
+  let drawn = "";
   if (ptz) {
     const ov = overlayFor(id, ptz, signal);
-    if (ov) drawOverlay(ctx, ov, k);
+    if (ov) { drawOverlay(ctx, ov, k); drawn = ptzKey(ptz); }
     dets = boxesAt(time, ptz, 500 / (cam?.live_max_fps || 5));
     drawDetections(ctx, dets, k);
     const m = getMark();
@@ -281,7 +356,7 @@ function draw(id, head, bmp, signal) {
   }
   Object.assign(c.dataset, {
     live: "1", cameraId: String(id), liveSeq: head["x-frame-seq"] ?? "", liveCapturedAt: at ?? "",
-    livePtz: JSON.stringify(ptz), boxes: JSON.stringify(dets.map((d) => ({ id: d.id, camera_id: d.camera_id, bbox: d.bbox }))),
+    livePtz: JSON.stringify(ptz), liveOverlay: drawn, boxes: JSON.stringify(dets.map((d) => ({ id: d.id, camera_id: d.camera_id, bbox: d.bbox }))),
   });
   delete c.dataset.frameId;
   live.attempt = 0;
@@ -294,6 +369,7 @@ function draw(id, head, bmp, signal) {
   }
   if (ptz) showLiveFrame(id, { frame_id: null, width: w, height: h, ptz, captured_at: at });
   const now = Date.now();
+  live.drawnAt = now;
   if (now - live.badgeAt > 500 || badge().dataset.state !== "live") { // at most twice a second
     live.badgeAt = now;
     say(t("live.badge", { ms: Number.isFinite(time) ? Math.max(0, now - time) : "?" }), "live");

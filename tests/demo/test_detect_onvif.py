@@ -139,6 +139,9 @@ def test_detect_reads_ptz_over_onvif_and_holds_detections_while_the_head_moves(
             onvif_user="admin",
             onvif_password="pw",
             settle_s=SETTLE_S,
+            # this head's moves are the script's: the demo site's patrol (ensure_site stores
+            # one) is not run here (tests/demo/test_detect_control.py tests the channel)
+            control=False,
         )
         up = run(opts, log=lambda *a, **k: None, clock=lambda: head.t)
         stored = c.get("/api/v1/detections", params={"camera_id": cam_id, "limit": 500}).json()
