@@ -153,6 +153,12 @@ class Settings(BaseSettings):
     live_grace_s: float = Field(
         default=10.0, ge=0, le=3600, description="a live source stays open this long unwatched"
     )
+    live_write_timeout_s: float = Field(
+        default=15.0,
+        gt=0,
+        le=600,
+        description="a live video viewer that takes no part for this long is dropped",
+    )
 
     # webhooks (DESIGN.md §8)
     run_worker: bool = Field(default=True, description="deliver webhooks inside serve")

@@ -265,9 +265,12 @@ def test_live_relay(db_url: str, tmp_path: Path, source: StreamServer) -> None:
         # viewers that go away are noticed; the source stays open for the grace period only
         v.close()
         v2.close()
+        left = time.monotonic()  # the server notices later: its grace starts after this
         capped = f"/api/v1/cameras/{ids['capped']}/live"
         _until(lambda: c.get(capped, headers=ADMIN).json()["viewers"] == 0)
+        assert source.clients >= 1  # kept open for the grace period ...
         _until(lambda: source.clients == 0, GRACE_S + 15)
+        assert time.monotonic() - left >= GRACE_S  # ... not closed before its end
         status = c.get(f"/api/v1/cameras/{ids['capped']}/live", headers=ADMIN).json()
         assert not status["running"] and status["viewers"] == 0
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import os
@@ -210,6 +211,15 @@ def run_demo(
         stop.set()
         for ctl in controls:
             ctl.stop()
+        if streams:  # the next run serves its streams on other ports: forget these
+            with (
+                contextlib.suppress(httpx.HTTPError),
+                httpx.Client(
+                    base_url=base, headers={"Authorization": f"Bearer {admin_key}"}, timeout=5
+                ) as c,
+            ):
+                for cid in ids.camera_ids:
+                    c.put(f"/api/v1/cameras/{cid}", json={"live_url": None})
         for stream in streams:
             stream.stop()
         if uplink:

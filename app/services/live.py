@@ -6,53 +6,42 @@ frame-rate and bit-rate caps (app/services/live_caps.py).
 
 Each viewer (an asyncio task writing an MJPEG response) is woken on every new picture and
 sends the newest one: a slow viewer skips pictures, nothing queues. When the last viewer
-leaves, the source stays open `live_grace_s` (unprocessed), then it is closed. A source that
-fails is reopened with a backoff (0.5 s doubling to 10 s) while viewers remain; its error is
-the relay's `error` until a picture arrives again.
+leaves, the source stays open `live_grace_s` (unprocessed), then it is closed: a watchdog
+thread checks this twice a second whatever the source sends (or does not), and closes the
+source's connection itself. A source that fails is reopened with a backoff (0.5 s doubling to
+10 s, back to 0.5 s only after a connection stayed healthy 10 s) while viewers remain; its
+error (a fixed category) is the relay's `error` until a picture arrives again, told to the
+viewers once per kind of failure.
+
+The watchdog also re-reads the camera every CONFIG_S: new caps apply at once, a new live URL
+reopens the source, and a camera deleted or without a live URL ends the relay (its viewers
+get an error part and their responses end).
 
 A picture's PTZ is the source's `X-PTZ` (mapped to native degrees by the active calibration
-when it is in another space), else the camera's latest stored frame's. Every API process
-has its own relays: a camera watched through two processes is opened twice.
+when it is in another space), else the camera's latest stored frame's while that is recent
+and still (app/services/live_ptz.py). Every app has its own hub (`hub_of`): a camera watched
+through two processes is opened twice. The relay itself: app/services/live_relay.py.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import logging
 import threading
 import time
-from collections import deque
 from dataclasses import dataclass, field
-from datetime import datetime
 from typing import Any
 
 from sqlalchemy.orm import Session
 
 from app.db.lookup import get_or_404
 from app.db.models import Camera, redact_url
-from app.errors import ConflictError
-from app.services.live_caps import Caps, LiveConfig
+from app.services.live_caps import LiveConfig
 from app.services.live_ptz import PtzLookup
-from app.services.live_sources import SourceError, SourcePart, open_source
+from app.services.live_relay import LiveFrame, Relay, camera_config
 
-BACKOFF_S, BACKOFF_MAX_S = 0.5, 10.0
+__all__ = ["LiveFrame", "LiveHub", "LiveLimitError", "Viewer", "camera_config", "hub_of"]
 FRESH_S = 2.0  # a new viewer is sent the latest picture at once if it is this recent
-STATS_S = 3.0  # the window of the fps and kbps figures
-log = logging.getLogger("pitwatch.live")
-
-
-@dataclass(frozen=True)
-class LiveFrame:
-    """A picture as the viewers get it."""
-
-    seq: int
-    jpeg: bytes
-    captured_at: datetime
-    ptz: dict[str, float] | None  # native pan, tilt, zoom
-    width: int
-    height: int
-    received: float  # time.monotonic() of its arrival from the source
 
 
 class LiveLimitError(Exception):
@@ -63,17 +52,9 @@ class LiveLimitError(Exception):
         self.detail, self.status = detail, status
 
 
-def camera_config(session: Session, camera_id: int, max_bytes: int, max_pixels: int) -> LiveConfig:
-    """The camera's live source and caps; 404 for no camera, 409 when it has no live source."""
-    cam = get_or_404(session, Camera, camera_id, "camera")
-    if not cam.live_url:
-        raise ConflictError(
-            f"camera {camera_id} has no live source: an admin sets its live_url "
-            f"(PUT /api/v1/cameras/{camera_id})"
-        )
-    return LiveConfig(
-        cam.live_url, cam.live_max_fps, cam.live_max_width, cam.live_max_kbps, max_bytes, max_pixels
-    )
+def fresh_s(config: LiveConfig) -> float:
+    """How old the latest picture may be to be sent to a viewer who has not had it."""
+    return max(FRESH_S, 2.0 / config.max_fps)
 
 
 def camera_source(session: Session, camera_id: int) -> str | None:
@@ -105,108 +86,15 @@ class Viewer:
         self.wake.clear()
         return True
 
-    def state(self) -> tuple[LiveFrame | None, str | None, int]:
-        """The relay's latest picture, its error and the error's number."""
+    def state(self) -> tuple[LiveFrame | None, str | None, int, bool]:
+        """The relay's latest picture (None while the source fails or when it is stale),
+        its error, the error's number, and whether the relay has ended."""
         r = self.relay
-        return r.latest, r.error, r.error_seq
-
-
-class Relay:
-    """A camera's source, read in a thread while the camera has viewers (and a grace after)."""
-
-    def __init__(
-        self, hub: LiveHub, camera_id: int, config: LiveConfig, ptz: PtzLookup, grace_s: float
-    ) -> None:
-        self.hub, self.camera_id, self.config, self.ptz = hub, camera_id, config, ptz
-        self.grace_s = grace_s
-        self.viewers: set[Viewer] = set()
-        self.idle_since = time.monotonic()
-        self.latest: LiveFrame | None = None
-        self.error: str | None = None
-        self.error_seq = 0
-        self.connected = False
-        self.caps = Caps(config.max_kbps)
-        self._sent: deque[tuple[float, int]] = deque()
-        self._thread = threading.Thread(target=self._run, name=f"live-{camera_id}", daemon=True)
-
-    def start(self) -> None:
-        """Start reading the source."""
-        self._thread.start()
-
-    def _run(self) -> None:
-        """Open, read, reopen with a backoff, until the relay is retired."""
-        backoff = BACKOFF_S
-        while not self.hub.retire(self):
-            url = self.config.url
-            try:
-                with contextlib.closing(open_source(url, self.config.max_bytes)) as source:
-                    for part in source:
-                        self.connected = True
-                        backoff = BACKOFF_S
-                        self._on_part(part)
-                        if self.config.url != url or self.hub.retire(self):
-                            break
-            except SourceError as exc:
-                self._fail(exc.message)
-            except Exception:
-                log.exception("live: camera %s source failed", self.camera_id)
-                self._fail("the live source could not be read")
-            self.connected = False
-            end = time.monotonic() + backoff
-            while time.monotonic() < end and not self.hub.retire(self):
-                time.sleep(min(0.2, max(0.0, end - time.monotonic())))
-            backoff = min(BACKOFF_MAX_S, backoff * 2)
-
-    def _fail(self, message: str) -> None:
-        """Tell the viewers the source failed."""
-        with self.hub.lock:
-            if message == self.error:
-                return  # told once per failure, not once per attempt
-            self.error, self.error_seq = message, self.error_seq + 1
-            viewers = list(self.viewers)
-        for v in viewers:
-            v.notify()
-
-    def _on_part(self, part: SourcePart) -> None:
-        """A picture from the source: through the caps to the viewers, or dropped."""
-        if not self.caps.admit(part.received, self.config) or not self.viewers:
-            return
-        got = self.caps.encode(part, self.config)
-        if isinstance(got, str):
-            self._fail(got)
-        if not isinstance(got, tuple):
-            return
-        jpeg, w, h = got
-        self.caps.spend(len(jpeg))
-        ptz = self.ptz.native(part.ptz) if part.ptz else self.ptz.stored()
-        with self.hub.lock:
-            seq = (self.latest.seq if self.latest else 0) + 1
-            self.latest = LiveFrame(seq, jpeg, part.captured_at, ptz, w, h, part.received)
-            self.error = None
-            self._sent.append((part.received, len(jpeg)))
-            while self._sent and self._sent[0][0] < part.received - STATS_S:
-                self._sent.popleft()
-            viewers = list(self.viewers)
-        for v in viewers:
-            v.notify()
-
-    def stats(self) -> dict[str, Any]:
-        """Viewers, state and the recent rate sent (call with the hub's lock held)."""
-        now = time.monotonic()
-        sent = [(t, n) for t, n in self._sent if t >= now - STATS_S]
-        f = self.latest
-        return {
-            "viewers": len(self.viewers),
-            "running": True,
-            "connected": self.connected,
-            "fps": round(len(sent) / STATS_S, 2),
-            "kbps": round(sum(n for _, n in sent) * 8 / 1000 / STATS_S, 1),
-            "width": f.width if f else None,
-            "height": f.height if f else None,
-            "quality": self.caps.quality,
-            "last_frame_at": f.captured_at if f else None,
-            "error": self.error,
-        }
+        with r.hub.lock:
+            f, error, n, ended = r.latest, r.error, r.error_seq, r.ended
+        if error or ended or (f and time.monotonic() - f.received >= fresh_s(r.config)):
+            f = None
+        return f, error, n, ended
 
 
 class LiveHub:
@@ -249,7 +137,7 @@ class LiveHub:
             viewer = Viewer(relay, owner, loop)
             relay.viewers.add(viewer)
             f = relay.latest
-            if relay.error or (f is not None and time.monotonic() - f.received < FRESH_S):
+            if relay.error or (f is not None and time.monotonic() - f.received < fresh_s(config)):
                 viewer.wake.set()
         if fresh:
             relay.start()
@@ -263,6 +151,12 @@ class LiveHub:
                 r.viewers.discard(viewer)
                 if not r.viewers:
                     r.idle_since = time.monotonic()
+
+    def forget(self, relay: Relay) -> None:
+        """The relay is ended: the next viewer starts a new one."""
+        with self.lock:
+            if self._relays.get(relay.camera_id) is relay:
+                del self._relays[relay.camera_id]
 
     def retire(self, relay: Relay) -> bool:
         """Whether the relay is to stop (no viewer for its grace period); it is then
@@ -295,4 +189,13 @@ class LiveHub:
         }
 
 
-hub = LiveHub()
+_HUBS_LOCK = threading.Lock()
+
+
+def hub_of(state: Any) -> LiveHub:
+    """The hub of an app (kept on its `state`: two apps in a process share no relay)."""
+    with _HUBS_LOCK:
+        found = getattr(state, "live_hub", None)
+        if found is None:
+            found = state.live_hub = LiveHub()
+        return found

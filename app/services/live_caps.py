@@ -3,7 +3,8 @@
 - width: a picture wider than `max_width` is decoded at 1/2, 1/4 or 1/8 scale when it is
   that much wider (libjpeg's DCT scaling: cheaper than decoding it whole) and resized;
 - frame rate: a token bucket lets at most `max_fps` pictures a second through;
-- bit rate: a picture over its share of `max_kbps` (kbps / fps) is encoded again at a lower
+- bit rate: a picture over its share of `max_kbps` (kbps / the frame rate sent: the lower of
+  `max_fps` and the source's own, as observed) is encoded again at a lower
   JPEG quality (80 down to 30, at once for that picture); at the lowest quality a byte
   bucket (one second deep) drops pictures instead, so the frame rate falls.
 
@@ -12,6 +13,7 @@ A picture that already fits is sent as the source made it (not decoded at all).
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass
 
@@ -23,6 +25,7 @@ from app.geo.errors import GeoError
 from app.services.live_sources import SourcePart
 
 QUALITY_MAX, QUALITY_MIN, QUALITY_STEP = 80, 30, 10
+log = logging.getLogger("pitwatch.live")
 FPS_BURST = 1.5  # frame tokens kept at most (a source's jitter does not halve the rate)
 
 
@@ -70,10 +73,13 @@ class Caps:
         self._frames = FPS_BURST
         self._bytes = max_kbps * 125.0
         self._t = time.monotonic()
+        self._interval: float | None = None  # the source's time between pictures (smoothed)
 
     def admit(self, received: float, cfg: LiveConfig) -> bool:
         """Refill the buckets up to a picture's arrival; whether it may be sent."""
         dt, self._t = max(0.0, received - self._t), received
+        if dt > 0:
+            self._interval = dt if self._interval is None else 0.8 * self._interval + 0.2 * dt
         rate = cfg.max_kbps * 125.0  # bytes a second
         self._frames = min(FPS_BURST, self._frames + dt * cfg.max_fps)
         self._bytes = min(rate, self._bytes + dt * rate)
@@ -87,15 +93,19 @@ class Caps:
     def encode(self, part: SourcePart, cfg: LiveConfig) -> tuple[bytes, int, int] | str | None:
         """The picture as sent (JPEG, width, height); a reason when the source's picture is
         unusable; None when it could not be decoded."""
-        budget = cfg.max_kbps * 125.0 / cfg.max_fps
+        fps = cfg.max_fps
+        if self._interval:
+            fps = max(0.05, min(fps, 1.0 / self._interval))
+        budget = cfg.max_kbps * 125.0 / fps
         if part.jpeg is not None:
             try:
                 head = images.read_header(part.jpeg, "live")
                 images.check_pixels(head, cfg.max_pixels, "live")
             except GeoError as exc:
-                return f"the source sent an unusable picture: {exc.message}"
+                log.info("live: unusable picture: %s", exc.message)
+                return "unusable picture"
             if head.format != "jpeg":
-                return "the source sent a picture that is not a JPEG"
+                return "not a JPEG"
             fits = head.width <= cfg.max_width and len(part.jpeg) <= budget
             if fits and self.quality >= QUALITY_MAX:
                 return part.jpeg, head.width, head.height

@@ -1,13 +1,15 @@
 """The PTZ of a camera's live pictures in native degrees (app/services/live.py): the source's
 `X-PTZ` reading (mapped by the active calibration's PTZ mapping when it is in another space,
-e.g. ONVIF values), else the camera's latest stored frame's. Read in the relay's thread, in
-short units of work of its own, cached."""
+e.g. ONVIF values), else the camera's latest stored frame's while it is at most
+STORED_MAX_AGE_S old and was taken with the head still (else none: no overlay). Read in the
+relay's thread, in short units of work of its own, cached."""
 
 from __future__ import annotations
 
 import logging
 import math
 import time
+from datetime import UTC, datetime
 from typing import Any
 
 from sqlalchemy.orm import Session, sessionmaker
@@ -20,6 +22,7 @@ from app.services.ptz import mapping_of
 
 PTZ_CACHE_S = 1.0  # the stored frame's PTZ is looked up at most this often
 MAPPING_CACHE_S = 10.0
+STORED_MAX_AGE_S = 10.0  # an older stored frame's PTZ says nothing of the live picture
 log = logging.getLogger("pitwatch.live")
 
 
@@ -32,17 +35,23 @@ class PtzLookup:
         self._mapping: tuple[float, Any] = (-math.inf, None)
 
     def stored(self) -> dict[str, float] | None:
-        """The latest stored frame's PTZ (looked up at most once a second)."""
+        """The latest stored frame's PTZ while it is recent and still, else None (looked up
+        at most once a second)."""
         now = time.monotonic()
         if now - self._stored[0] >= PTZ_CACHE_S:
-            value = self._stored[1]
+            value = None
             try:
                 with self.factory() as s:
                     f = frame_service.latest_frame(s, self.camera_id, self.max_future_s)
-                    value = {"pan": f.pan, "tilt": f.tilt, "zoom": f.zoom}
+                    at = (
+                        f.captured_at if f.captured_at.tzinfo else f.captured_at.replace(tzinfo=UTC)
+                    )
+                    age = (datetime.now(UTC) - at).total_seconds()
+                    if not f.moving and age <= STORED_MAX_AGE_S:
+                        value = {"pan": f.pan, "tilt": f.tilt, "zoom": f.zoom}
             except NotFoundError:
                 value = None
-            except Exception:  # the database is away: keep what was known
+            except Exception:  # the database is away: no PTZ rather than an old one
                 log.warning("live: stored PTZ of camera %s not read", self.camera_id, exc_info=True)
             self._stored = (now, value)
         return self._stored[1]
@@ -64,6 +73,6 @@ class PtzLookup:
                 self._mapping = (now, self._mapping[1] or mapping_of(None))
         try:
             pan, tilt, zoom = self._mapping[1].to_native(**reading)
-        except GeoError:
+        except (GeoError, ValueError, TypeError, OverflowError):
             return None
         return {"pan": pan, "tilt": tilt, "zoom": zoom}
