@@ -89,15 +89,19 @@ async function act(id, what, disposition) {
 }
 
 // the episodes of an incident, in a row under it; a second click folds them
-async function toggleEpisodes(id) {
+async function toggleEpisodes(id, refresh = null) {
   const open = document.querySelector(`tr.episodes[data-of="${id}"]`);
-  if (open) { open.remove(); return; }
+  if (open && !refresh) { open.remove(); return; }
   const d = await api(`/incidents/${id}`);
   const items = d.alarms.map((a) => el("li", {},
     el("button", { type: "button", class: "link", "data-alarm": a.id, onclick: () => state.openDetail(a.id) }, t("incidents.alarm_n", { id: a.id })),
     ` ${label(a.kind)} · ${when(a.opened_at)} – ${a.ended_at ? when(a.ended_at) : t("incidents.ongoing")}`,
     a.max_distance_outside_m == null ? "" : ` · ${t("incidents.metres", { m: Math.round(a.max_distance_outside_m) })}`,
     ` · ${state.cameras?.get(a.camera_id)?.name ?? `#${a.camera_id}`}`));
+  if (refresh) { // an open list brought up to date in place (it was not closed meanwhile)
+    if (refresh.isConnected) refresh.querySelector("ol").replaceChildren(...items);
+    return;
+  }
   const tr = rows.get(id)?.tr;
   tr?.after(el("tr", { class: "episodes", "data-of": id }, el("td", { colspan: 14 }, el("ol", {}, ...items))));
 }
@@ -149,8 +153,14 @@ export function upsert(i) {
   const tr = row(data);
   tr.hidden = !matches(data);
   if (old) {
+    // an open list of its episodes stays open under the new row (a live update must not
+    // close what the supervisor is reading); it is fetched again only when episodes came
+    const episodes = document.querySelector(`tr.episodes[data-of="${i.id}"]`);
     replaceRow(old.tr, tr);
-    document.querySelector(`tr.episodes[data-of="${i.id}"]`)?.remove();
+    if (episodes) {
+      tr.after(episodes);
+      if (old.data.episode_count !== data.episode_count) toggleEpisodes(i.id, episodes).catch(() => {});
+    }
   } else document.querySelector("#incident-table tbody").prepend(tr);
   rows.set(i.id, { tr, data });
   showBulk();
