@@ -20,12 +20,14 @@ _DIR.mkdir(parents=True, exist_ok=True)
 _URL = f"sqlite:///{_DIR / 'fuzz.db'}"
 upgrade(_URL)
 APP = create_app(Settings(data_dir=_DIR, database_url=_URL, bootstrap_admin_key=ADMIN_KEY))
-# the event stream and the live video never end by design; their auth is checked in
-# test_auth and their content in test_events and test_live
+# the event stream and the live video never end by design, and the command long-poll holds
+# up to 30 s (longer than the fuzzer's read timeout); their auth is checked in test_auth and
+# their content in test_events, test_live and test_look_there
 schema = (
     schemathesis.openapi.from_asgi("/openapi.json", APP)
     .exclude(path="/api/v1/events")
     .exclude(path_regex=r"/live\.mjpeg$")
+    .exclude(path_regex=r"/commands/next$")
 )
 MAX_EXAMPLES = int(os.environ.get("PITWATCH_FUZZ_EXAMPLES", "25"))
 

@@ -289,3 +289,16 @@ def test_patrol_round_trip(client: TestClient) -> None:
     assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == "dwell_s"
     assert client.get(f"{base}/patrol", headers=ADMIN).json()["presets"][1]["name"] == "road"
     assert np.isfinite(raw["tilt"])
+
+
+def test_long_poll_input(client: TestClient) -> None:
+    """The long-poll (left out of the fuzzer: it may hold 30 s): bad waits are 422s naming
+    wait_s, an unknown camera is a 404, a camera with nothing queued answers 204."""
+    site = make_site(client)
+    ingest = _key(client, ["ingest"])
+    base = f"/api/v1/cameras/{site.camera_id}/commands/next"
+    for bad in ("-1", "31", "nan", "x"):
+        r = client.get(base, headers=ingest, params={"wait_s": bad})
+        assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == "wait_s", (bad, r.text)
+    assert client.get("/api/v1/cameras/987654/commands/next", headers=ingest).status_code == 404
+    assert client.get(base, headers=ingest, params={"wait_s": 0.2}).status_code == 204
