@@ -242,6 +242,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
             drift=_drift(args.drift),
             drift_after_s=args.drift_after,
             check_every_s=args.check_every,
+            stale_dem=args.stale_dem,
         )
     except (RuntimeError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -378,6 +379,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--drift-after", type=float, default=300.0, help="script seconds before the drift"
     )
     d.add_argument("--check-every", type=float, default=60.0, help="seconds between camera checks")
+    d.add_argument(
+        "--stale-dem",
+        action="store_true",
+        help="cast on last year's DEM: the newest survey is not given to the server",
+    )
     d.set_defaults(func=cmd_demo)
     t = sub.add_parser(
         "detect",

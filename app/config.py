@@ -64,7 +64,20 @@ class Settings(BaseSettings):
         description="largest frame or calibration image, width x height as its header declares",
     )
     max_dem_cells: int = Field(
-        default=100_000_000, ge=1, description="largest DEM upload, cells as its header declares"
+        default=100_000_000,
+        ge=1,
+        description="largest DEM upload (10000 x 10000 fits), cells as its header declares",
+    )
+    max_dem_upload_bytes: int = Field(
+        default=1_073_741_824, ge=1024, description="largest DEM file upload accepted"
+    )
+    dem_cache_mb: int = Field(
+        default=1024, ge=1, description="bytes of DEM blobs and windows one process keeps (MiB)"
+    )
+    terrain_max_cells: int = Field(
+        default=4_000_000,
+        ge=10_000,
+        description="most cells of a camera window's composite of a DEM and its survey patches",
     )
     bootstrap_admin_key: str | None = Field(
         default=None, description="accepted as an admin API key"
@@ -101,6 +114,21 @@ class Settings(BaseSettings):
     episode_timeout_s: float = Field(default=300.0, gt=0, description="unseen this long: ended")
     track_gate_m: float = Field(default=30.0, gt=0, description="server tracking distance gate")
     track_gate_s: float = Field(default=60.0, gt=0, description="server tracking time gate")
+    fusion_max_skew_s: float = Field(
+        default=2.0, ge=0, le=60, description="cameras' capture times this close: one moment"
+    )
+    fusion_gate_chi2: float = Field(
+        default=13.8, gt=0, description="Mahalanobis gate (squared) pairing two cameras' positions"
+    )
+    fusion_min_angle_deg: float = Field(
+        default=5.0, ge=0, le=90, description="rays meeting at a narrower angle are not fused"
+    )
+    fusion_terrain_change_m: float = Field(
+        default=30.0, ge=0, description="ground dug or filled since the DEM, allowed when pairing"
+    )
+    fusion_speed_mps: float = Field(
+        default=5.0, ge=0, description="how fast a machine may drive between two cameras' frames"
+    )
     frame_ttl_s: float = Field(default=86400.0, gt=0, description="non-evidence frames expire")
     evidence_window_s: float = Field(default=30.0, ge=0, description="frame-to-detection gap")
     max_future_s: float = Field(default=300.0, ge=0, description="captured_at ahead of now")

@@ -33,7 +33,10 @@ from app.api import (
     live,
     mines,
     ortho,
+    surveys,
+    tracks,
     vocabulary,
+    volumes,
     webhooks,
     zones,
 )
@@ -42,9 +45,10 @@ from app.api.limits import BodyLimitMiddleware
 from app.config import Settings, get_settings
 from app.db.engine import make_engine, make_session_factory
 from app.db.ready import DatabaseProbe
-from app.services import events, outbox
+from app.services import dem_files, events, outbox
 from app.services.checker import start_checker
 from app.services.delivery import start_worker
+from app.services.warmup import start_warmup
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 
@@ -56,6 +60,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
+        start_warmup()  # the caster's compiled code, loaded before the first locate needs it
         listener = None
         if engine.dialect.name == "postgresql":
             listener = events.PgListener(events.pg_dsn(engine.url.render_as_string(False)))
@@ -91,6 +96,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     outbox.configure(settings.public_url or f"http://{settings.host}:{settings.port}")
     events.configure(settings.event_replay_window_s)
+    dem_files.configure(settings.data_dir)
     app.state.engine = engine
     app.state.session_factory = make_session_factory(engine)
     errors.install(app)
@@ -101,6 +107,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         auth,
         admin,
         datums,
+        surveys,
         dems,
         mines,
         zones,
@@ -115,10 +122,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         detections,
         alarms,
         incidents,
+        tracks,
         events_api,
         live,
         webhooks,
         vocabulary,
+        volumes,
         health,
     ):
         api.include_router(module.router)

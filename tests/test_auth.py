@@ -41,6 +41,7 @@ def _routes(client: TestClient) -> list[tuple[str, str]]:
                     .replace("webhook_id", "1")
                     .replace("message_id", "1")
                     .replace("alarm_id", "1")
+                    .replace("track_id", "1")
                     .replace("version", "1")
                     .replace("frame_id", "0" * 32),
                 )

@@ -16,7 +16,7 @@ from rasterio.io import MemoryFile
 from scipy.ndimage import minimum_filter
 from sqlalchemy import select
 
-from app.db.models import Dem
+from app.db.models import DemBlob
 from tests.conftest import ADMIN, DEMS, upload_dem
 from tests.geo.reference import bilinear
 
@@ -272,7 +272,7 @@ def test_licence_corners_printed_northing_first_import_and_a_swap_is_caught(
 def _stored_grid(client: TestClient, dem_id: int) -> tuple[np.ndarray, Affine, CRS]:
     """The DEM as PitWatch stored it, read with rasterio."""
     with client.app.state.session_factory() as s:  # type: ignore[attr-defined]
-        blob = s.scalar(select(Dem.data).where(Dem.id == dem_id))
+        blob = s.scalar(select(DemBlob.data).where(DemBlob.dem_id == dem_id))
     with MemoryFile(blob) as mem, mem.open() as src:
         return src.read(1), src.transform, CRS.from_wkt(src.crs.to_wkt())
 

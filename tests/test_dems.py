@@ -150,7 +150,7 @@ def test_bad_rasters_are_422(client: TestClient, payload: bytes, needle: str) ->
 
 
 def test_dem_upload_over_limit_is_413(db_url: str, tmp_path: Path) -> None:
-    app = create_app(make_settings(db_url, tmp_path, max_upload_bytes=100_000))
+    app = create_app(make_settings(db_url, tmp_path, max_dem_upload_bytes=100_000))
     with TestClient(app) as c, open(DEMS / "aletsch_aster_25m_epsg21781.tif", "rb") as f:
         r = c.post(
             "/api/v1/dems",

@@ -46,6 +46,10 @@ RESULT_KEYS = {
     "uncertainty",
     "p_outside",
     "track_id",
+    "site_track_id",
+    "position_source",
+    "single_position",
+    "fusion",
     "alarm_id",
 }
 BATCH_KEYS = {"camera_id", "captured_at", "detections"}

@@ -68,7 +68,7 @@ def test_every_multipart_route_is_a_declared_upload(tmp_path: Path) -> None:
     declared, with its scope, or it gets the JSON limit)."""
     app = create_app(make_settings(f"sqlite:///{tmp_path / 'o.db'}", tmp_path))
     multipart = {
-        (method.upper(), path.replace("{camera_id}", "7"))
+        (method.upper(), path.replace("{camera_id}", "7").replace("{dem_id}", "7"))
         for path, ops in app.openapi()["paths"].items()
         for method, op in ops.items()
         if "multipart/form-data" in op.get("requestBody", {}).get("content", {})

@@ -10,7 +10,7 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response
 from pydantic import Field
 
 from app.api.deps import DB, Operator, Reader, get_settings
-from app.api.params import AckIn, Bound, Id, IdQ, Paging, ResolveIn, UndoIn
+from app.api.params import ID_MAX, AckIn, Bound, Id, IdQ, Paging, ResolveIn, UndoIn
 from app.api.schemas import AlarmAuditOut, AlarmOut, DetectionOut, Out
 from app.rules.kinds import AlarmKindName, AlarmStatusName, DispositionName, RelationName
 from app.services import alarm_page, alarm_sheet, evidence
@@ -41,6 +41,13 @@ class AlarmMineFacts(Out):
     crs: str = Field(description="the CRS the licensed area was given in")
     licensed_area: dict[str, Any] = Field(description="WGS84 GeoJSON ([lon, lat])")
     warning_band_m: float
+    min_elevation_m: float | None = Field(default=None, description="the licence's floor")
+    max_elevation_m: float | None = Field(default=None, description="the licence's ceiling")
+    vertical_datum: str | None = None
+    vertical_datum_note: str | None = None
+    part_elevations: list[dict[str, float | None] | None] | None = Field(
+        default=None, description="per polygon part: null or its own range"
+    )
 
 
 class AlarmZoneFacts(Out):
@@ -91,6 +98,18 @@ class EvidenceCrop(Out):
     detection_id: int = Field(description="the detection whose box is cropped (the opening one)")
 
 
+class CameraEvidence(Out):
+    """One camera's evidence of the alarm (each camera of its camera_ids)."""
+
+    camera_id: int
+    camera_name: str | None
+    own: bool = Field(description="the alarm's own camera (its evidence_url)")
+    url: str | None = Field(description="the annotated picture; null: no frame of it kept")
+    frame_id: str | None
+    captured_at: datetime | None = Field(description="of the frame")
+    detection_id: int | None = Field(description="the detection whose box is drawn")
+
+
 class AlarmDetail(Out):
     """An alarm with its detections, track path and audit trail, and what the alarm page
     shows beside them."""
@@ -100,6 +119,9 @@ class AlarmDetail(Out):
     track_path: TrackPath
     audit: list[AlarmAuditOut]
     evidence_url: str | None
+    camera_evidence: list[CameraEvidence] = Field(
+        description="every camera's evidence, the alarm's own camera first"
+    )
     mine: AlarmMineFacts | None
     zone: AlarmZoneFacts | None
     camera: AlarmCameraFacts | None
@@ -283,19 +305,22 @@ def export_geojson(db: DB, _: Reader, f: Filter) -> GeoJSONResponse:
 
 
 @router.get("/alarms/{alarm_id}", response_model=AlarmDetail, response_model_by_alias=True)
-def get_alarm(alarm_id: Id, db: DB, _: Reader) -> dict[str, Any]:
+def get_alarm(alarm_id: Id, db: DB, _: Reader, request: Request) -> dict[str, Any]:
     """An alarm with its detections, track path and audit trail, its mine and licence,
-    camera, hillshade, position in the licence's CRS, duration and boundary distances."""
-    return alarm_page.page(db, alarm_id)
+    camera, hillshade, position in the licence's CRS, duration and boundary distances, and
+    every camera's evidence."""
+    return alarm_page.page(db, alarm_id, window_s=get_settings(request).evidence_window_s)
 
 
 @router.get(
     "/alarms/{alarm_id}/export.json", response_model=AlarmDetail, response_model_by_alias=True
 )
-def export_alarm_json(alarm_id: Id, db: DB, _: Reader, response: Response) -> dict[str, Any]:
+def export_alarm_json(
+    alarm_id: Id, db: DB, _: Reader, response: Response, request: Request
+) -> dict[str, Any]:
     """The alarm's detail answer as a file to keep (alarm-<id>.json)."""
     response.headers["Content-Disposition"] = f'attachment; filename="alarm-{alarm_id}.json"'
-    return alarm_page.page(db, alarm_id)
+    return alarm_page.page(db, alarm_id, window_s=get_settings(request).evidence_window_s)
 
 
 SheetLanguage = Literal["zh-CN", "en"]
@@ -381,10 +406,26 @@ def undo_resolve(
     response_class=Response,
     responses={200: {"content": {"image/jpeg": {}}, "description": "the annotated frame"}},
 )
-def evidence_jpg(request: Request, alarm_id: Id, db: DB, _: Reader) -> Response:
-    """The evidence frame with the boundary, the box, the class and the relation drawn."""
-    zone = get_settings(request).site_zone()
-    return Response(evidence.render(db, alarm_id, zone), media_type="image/jpeg")
+def evidence_jpg(
+    request: Request,
+    alarm_id: Id,
+    db: DB,
+    _: Reader,
+    camera_id: Annotated[
+        int | None,
+        Query(
+            ge=1,
+            le=ID_MAX,
+            description="another of the alarm's cameras (its camera_ids): that camera's "
+            "frame nearest the opening, with its box (default: the alarm's own evidence)",
+        ),
+    ] = None,
+) -> Response:
+    """The evidence frame with the boundary, the box, the class and the relation drawn;
+    404 for a camera that is not one of the alarm's or has no frame kept near it."""
+    s = get_settings(request)
+    jpeg = evidence.render(db, alarm_id, s.site_zone(), camera_id, s.evidence_window_s)
+    return Response(jpeg, media_type="image/jpeg")
 
 
 @router.get(

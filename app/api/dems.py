@@ -43,6 +43,10 @@ class DemOut(Out):
         description="the transformation between the DEM's CRS and WGS84, and its accuracy"
     )
     sha256: str
+    base_dem_id: int | None = Field(
+        default=None, description="set: a survey patch of that base DEM (issue 19)"
+    )
+    surveyed_at: datetime | None = Field(default=None, description="when a patch was flown")
     created_at: datetime
 
 
@@ -70,11 +74,10 @@ def upload_dem(
     PITWATCH_MAX_DEM_CELLS cells as its header declares."""
     if nodata is not None and not math.isfinite(nodata):
         raise InvalidError("nodata must be a finite number", ["body", "nodata"])
-    data = file.file.read()
     dem = dem_service.create_dem(
         db,
         name,
-        data,
+        file.file,
         file.filename,
         nodata,
         who.actor,

@@ -17,6 +17,8 @@ from app.api.schemas import (
     In,
     ListOf,
     Out,
+    PositionSource,
+    SinglePosition,
     Uncertainty,
     deprecated_alias,
 )
@@ -52,6 +54,15 @@ class BatchIn(In):
     objects: list[ObjectIn] = Field(min_length=1, max_length=500)
 
 
+class FusionInfo(Out):
+    """How a fused position was made."""
+
+    camera_ids: list[int] = Field(description="the cameras whose rays met")
+    detection_ids: list[int] = Field(description="the other cameras' detections used")
+    intersection_angle_deg: float = Field(description="the widest angle between the rays")
+    sigma_z_m: float = Field(description="1-sigma of the fused height")
+
+
 class DetectionResult(Out):
     """What became of one object of a batch (DESIGN.md §9)."""
 
@@ -74,6 +85,18 @@ class DetectionResult(Out):
     uncertainty: Uncertainty | None
     p_outside: float | None = Field(description="probability of being outside the licence")
     track_id: int | None
+    site_track_id: int | None = Field(
+        default=None, description="the machine across cameras (GET /tracks/{id})"
+    )
+    position_source: PositionSource | None = Field(
+        default=None,
+        description="fused: latitude/longitude/height_m intersect several cameras' rays; "
+        "single: this camera's ray on the terrain",
+    )
+    single_position: SinglePosition | None = Field(
+        default=None, description="when fused: this camera's own terrain hit"
+    )
+    fusion: FusionInfo | None = Field(default=None, description="when fused: how")
     alarm_id: int | None
 
 

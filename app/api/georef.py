@@ -109,12 +109,20 @@ class Polyline(Out):
 
 
 class OverlayItem(Out):
-    """A licensed area or restricted zone drawn into the frame."""
+    """A licensed area, restricted zone or licence floor contour drawn into the frame."""
 
-    kind: Literal["licensed_area", "restricted_zone"]
-    id: int
+    kind: Literal["licensed_area", "restricted_zone", "floor_contour"]
+    id: int = Field(description="the mine or zone")
     name: str
     polylines: list[Polyline]
+    mine_id: int | None = Field(default=None, description="floor_contour: the mine")
+    part: int | None = Field(
+        default=None, description="floor_contour: the polygon part of the licence (0-based)"
+    )
+    elevation_m: float | None = Field(
+        default=None,
+        description="floor_contour: the floor (min_elevation_m) whose terrain contour this is",
+    )
 
 
 class Overlay(Out):

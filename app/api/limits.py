@@ -42,7 +42,8 @@ class Upload:
 
 _ID = r"[0-9]+"
 UPLOADS = (
-    Upload("POST", re.compile(r"/api/v1/dems"), "max_upload_bytes", "admin"),
+    Upload("POST", re.compile(r"/api/v1/dems"), "max_dem_upload_bytes", "admin"),
+    Upload("POST", re.compile(rf"/api/v1/dems/{_ID}/surveys"), "max_dem_upload_bytes", "admin"),
     Upload("POST", re.compile(r"/api/v1/mines/import"), "max_upload_bytes", "admin"),
     Upload(
         "POST",

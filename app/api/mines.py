@@ -20,13 +20,44 @@ from app.api.params import (
 )
 from app.api.schemas import In, ListOf, Out
 from app.errors import InvalidError
-from app.services import mine_import
+from app.services import mine_elevations, mine_import
 from app.services import mines as mine_service
 
 router = APIRouter(prefix="/mines", tags=["mines"])
 
+_ELEV = "metres in the DEM's vertical datum (not converted)"
 
-class MineIn(DatumFields):
+
+class PartElevation(In):
+    """One polygon part's own elevation range; a bound left null is the mine's."""
+
+    min_elevation_m: float | None = Field(default=None, description=f"the part's floor, {_ELEV}")
+    max_elevation_m: float | None = Field(default=None, description=f"its ceiling, {_ELEV}")
+
+
+class ElevationFields(In):
+    """A licence's elevation range (开采标高), whole and per polygon part."""
+
+    min_elevation_m: float | None = Field(
+        default=None, description=f"the licence's floor, {_ELEV}; below it is below_floor"
+    )
+    max_elevation_m: float | None = Field(
+        default=None, description=f"the licence's ceiling, {_ELEV}; above it is above_ceiling"
+    )
+    vertical_datum: str | None = Field(
+        default=None,
+        max_length=120,
+        description="the licence's vertical datum as it names it, e.g. 1985国家高程基准",
+    )
+    part_elevations: list[PartElevation | None] | None = Field(
+        default=None,
+        max_length=10000,
+        description="per polygon part of licensed_area in order (a Polygon has one): null "
+        "(the mine's range) or the part's own",
+    )
+
+
+class MineIn(DatumFields, ElevationFields):
     """A licensed mine."""
 
     name: str = Field(min_length=1, max_length=200)
@@ -50,7 +81,7 @@ class MineIn(DatumFields):
     )
 
 
-class MinePatch(DatumFields):
+class MinePatch(DatumFields, ElevationFields):
     """Changes to a mine; fields left out stay as they are."""
 
     name: str | None = Field(default=None, min_length=1, max_length=200)
@@ -85,6 +116,16 @@ class MineOut(Out):
     cross_border_radius_m: float
     alarm_inertia: int | None
     alarm_min_dwell_s: float | None
+    min_elevation_m: float | None = Field(description=f"the licence's floor, {_ELEV}")
+    max_elevation_m: float | None = Field(description=f"the licence's ceiling, {_ELEV}")
+    vertical_datum: str | None = Field(description="the licence's vertical datum, as given")
+    vertical_datum_note: str | None = Field(
+        description="what the comparison assumes of that datum (the 1985 National Height "
+        "Datum: within about a metre of the DEMs', not converted)"
+    )
+    part_elevations: list[PartElevation | None] | None = Field(
+        description="per polygon part of licensed_area: null or the part's own range"
+    )
     created_at: datetime
     updated_at: datetime
 
@@ -100,10 +141,16 @@ class ImportOut(Out):
 def mine_out(m: Any) -> MineOut:
     """A MineOut from a row."""
     valid = mine_service.licence_valid_today(m)
-    fields = {
-        k: getattr(m, k) for k in MineOut.model_fields if k not in ("crs", "licence_valid_today")
-    }
-    return MineOut.model_validate({**fields, "crs": m.source_crs, "licence_valid_today": valid})
+    own = ("crs", "licence_valid_today", *mine_elevations.FIELDS, "vertical_datum_note")
+    fields = {k: getattr(m, k) for k in MineOut.model_fields if k not in own}
+    return MineOut.model_validate(
+        {
+            **fields,
+            **mine_elevations.answer(m),
+            "crs": m.source_crs,
+            "licence_valid_today": valid,
+        }
+    )
 
 
 def _body(model: In) -> dict[str, Any]:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, Literal, TypeVar
 
 from pydantic import AliasChoices, BaseModel, ConfigDict, Field
 
@@ -54,6 +54,17 @@ class Uncertainty(Out):
     azimuth_deg: float = Field(description="of the major axis, clockwise from north")
 
 
+PositionSource = Literal["fused", "single"]
+
+
+class SinglePosition(Out):
+    """One camera's own terrain hit of a detection whose position was fused."""
+
+    latitude: float | None
+    longitude: float | None
+    height_m: float | None
+
+
 class DetectionOut(Out):
     """A stored detection (GET /detections, an alarm's detections)."""
 
@@ -80,6 +91,10 @@ class DetectionOut(Out):
     frame_id: str | None
     camera_id: int
     track_id: int | None
+    site_track_id: int | None = None
+    height_m: float | None = None
+    position_source: PositionSource | None = None
+    single_position: SinglePosition | None = None
     alarm_id: int | None
     zone_id: int | None
 
@@ -94,6 +109,12 @@ class AlarmOut(Out):
     zone_id: int | None
     camera_id: int
     track_id: int | None = Field(description="none for a camera_fault alarm")
+    site_track_id: int | None = Field(
+        default=None, description="the machine across cameras (GET /tracks/{id})"
+    )
+    camera_ids: list[int] | None = Field(
+        default=None, description="the cameras whose detections fed the alarm"
+    )
     incident_id: int | None = Field(description="the incident the episode belongs to")
     opened_at: datetime
     last_seen_at: datetime

@@ -76,6 +76,9 @@ class Alarm(Base):
     camera_id: Mapped[int] = mapped_column(ForeignKey("cameras.id", ondelete="CASCADE"), index=True)
     # no track for a camera_fault alarm (the camera itself is the subject)
     track_id: Mapped[int | None] = mapped_column(ForeignKey("tracks.id", ondelete="CASCADE"))
+    # the machine across cameras, and the cameras whose detections fed this alarm
+    site_track_id: Mapped[int | None] = mapped_column(Integer, index=True)
+    camera_ids: Mapped[list[int] | None] = mapped_column(JSON)
     incident_id: Mapped[int | None] = mapped_column(
         ForeignKey("incidents.id", ondelete="SET NULL"), index=True
     )

@@ -37,6 +37,51 @@ class Track(Base):
     streak_key: Mapped[str | None] = mapped_column(String(64))  # "kind:mine:zone"
     streak_count: Mapped[int] = mapped_column(Integer, default=0)
     streak_started_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
+    # the machine across cameras this camera track is a member of
+    site_track_id: Mapped[int | None] = mapped_column(
+        ForeignKey("site_tracks.id", ondelete="SET NULL"), index=True
+    )
+
+
+class SiteTrack(Base):
+    """One machine across cameras: camera tracks associated by position, class and time."""
+
+    __tablename__ = "site_tracks"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    cls: Mapped[str] = mapped_column(String(40))
+    first_seen_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    last_seen_at: Mapped[datetime] = mapped_column(UTCDateTime(), index=True)
+    # the member whose streak the alarm rule runs on
+    lead_track_id: Mapped[int | None] = mapped_column(Integer)
+    camera_ids: Mapped[list[int]] = mapped_column(JSON, default=list)
+    last_latitude: Mapped[float | None] = mapped_column(Float)
+    last_longitude: Mapped[float | None] = mapped_column(Float)
+    last_height_m: Mapped[float | None] = mapped_column(Float)
+    last_source: Mapped[str | None] = mapped_column(String(8))
+    point_count: Mapped[int] = mapped_column(Integer, default=0)
+
+
+class SiteTrackPoint(Base):
+    """A position of a site track: fused from several cameras' rays, or one camera's."""
+
+    __tablename__ = "site_track_points"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    site_track_id: Mapped[int] = mapped_column(
+        ForeignKey("site_tracks.id", ondelete="CASCADE"), index=True
+    )
+    captured_at: Mapped[datetime] = mapped_column(UTCDateTime(), index=True)
+    latitude: Mapped[float] = mapped_column(Float)
+    longitude: Mapped[float] = mapped_column(Float)
+    height_m: Mapped[float | None] = mapped_column(Float)
+    source: Mapped[str] = mapped_column(String(8))  # fused | single
+    sigma_m: Mapped[float | None] = mapped_column(Float)  # 1-sigma horizontal, larger axis
+    cov_enu: Mapped[list[Any] | None] = mapped_column(JSON)  # 3x3 (fused) or 2x2, m²
+    sigma_z_m: Mapped[float | None] = mapped_column(Float)
+    intersection_angle_deg: Mapped[float | None] = mapped_column(Float)
+    camera_ids: Mapped[list[int]] = mapped_column(JSON, default=list)
+    detection_ids: Mapped[list[int]] = mapped_column(JSON, default=list)
 
 
 class Detection(Base):
@@ -76,6 +121,11 @@ class Detection(Base):
     )
     distance_m: Mapped[float | None] = mapped_column(Float)
     p_outside: Mapped[float | None] = mapped_column(Float)
+    site_track_id: Mapped[int | None] = mapped_column(Integer, index=True)
+    # "fused" (latitude/longitude/height_m from several cameras' rays) or "single" (this
+    # camera's ray on the terrain); when fused, this camera's own terrain hit is kept here
+    position_source: Mapped[str | None] = mapped_column(String(8))
+    single_position: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
 
 

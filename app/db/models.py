@@ -131,10 +131,24 @@ class Dem(Base):
     resampled: Mapped[bool] = mapped_column(default=False)
     height_sigma_m: Mapped[float] = mapped_column(Float, default=5.0, server_default="5.0")
     sha256: Mapped[str] = mapped_column(String(64))
-    data: Mapped[bytes] = mapped_column(LargeBinary, deferred=True)
     # the transformation between crs_wkt and WGS84 (app.geo.datums.DatumLink.record)
     datum_transformation: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    # set: this DEM is a survey patch of that base DEM, flown at surveyed_at
+    base_dem_id: Mapped[int | None] = mapped_column(
+        ForeignKey("dems.id", ondelete="CASCADE"), index=True
+    )
+    surveyed_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+
+
+class DemBlob(Base):
+    """A DEM's stored GeoTIFF, in a row of its own: on SQLite a blob in the middle of the
+    DEM's row made every read of the row's later columns walk its overflow pages."""
+
+    __tablename__ = "dem_blobs"
+
+    dem_id: Mapped[int] = mapped_column(ForeignKey("dems.id", ondelete="CASCADE"), primary_key=True)
+    data: Mapped[bytes] = mapped_column(LargeBinary)
 
 
 camera_mines = Table(
@@ -164,6 +178,12 @@ class Mine(Base):
     # alarm rules for this mine; None = the global settings
     alarm_inertia: Mapped[int | None] = mapped_column(Integer)
     alarm_min_dwell_s: Mapped[float | None] = mapped_column(Float)
+    # the licence's elevation range (开采标高), metres in the DEM's vertical datum
+    min_elevation_m: Mapped[float | None] = mapped_column(Float)
+    max_elevation_m: Mapped[float | None] = mapped_column(Float)
+    vertical_datum: Mapped[str | None] = mapped_column(String(120))  # as the licence names it
+    # per polygon part of licensed_area, in order: None or {min_elevation_m, max_elevation_m}
+    part_elevations: Mapped[list[Any] | None] = mapped_column(JSON)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow, onupdate=utcnow)
 

@@ -26,19 +26,23 @@ SKY_TOP, SKY_LOW = np.array([205.0, 150.0, 95.0]), np.array([235.0, 215.0, 200.0
 
 @dataclass(frozen=True)
 class World:
-    """The terrain, as the server will store it, and its shading inputs."""
+    """The terrain the cameras see (the truth), the DEM the server is given as the cameras'
+    (the same, or last year's), a newer survey patch, and the shading inputs."""
 
     heights: Terrain
-    tiff: bytes  # the GeoTIFF the server is given
+    tiff: bytes  # the GeoTIFF the server is given as the cameras' DEM
     grid: DemGrid
     cast: CastTerrain
     normal_z: np.ndarray  # (rows, cols) cosine of the sun angle, float32
     pit: np.ndarray  # float32 1 where dug
     texture: np.ndarray  # float32 0..1 ground tone
+    base: Terrain | None = None  # the DEM as surveyed last year (None: `heights`)
+    survey: bytes | None = None  # the newer survey patch (GeoTIFF), when there is one
 
     @staticmethod
-    def build(heights: Terrain) -> World:
-        """Prepare the DEM exactly as an upload would be prepared."""
+    def build(heights: Terrain, base: Terrain | None = None, survey: bytes | None = None) -> World:
+        """Prepare the true terrain exactly as an upload would be prepared (rendering and
+        the machines' heights use it); `base`: the older DEM the server is given."""
         tiff = heights.geotiff()
         grid = prepare_dem(tiff).grid
         z = grid.heights.astype(float)
@@ -50,12 +54,14 @@ class World:
         tex = (tex - tex.min()) / (np.ptp(tex) or 1.0)
         return World(
             heights,
-            tiff,
+            tiff if base is None else base.geotiff(),
             grid,
             CastTerrain.from_grid(grid),
             np.clip(normal @ SUN, 0, 1).astype(np.float32),
             heights.pit.astype(np.float32),
             tex.astype(np.float32),
+            base,
+            survey,
         )
 
     def ground(self, e: float, n: float) -> float:
@@ -200,8 +206,14 @@ def draw(
     return out
 
 
-def world_for(seed: int = 7) -> World:
-    """The demo world for a seed."""
-    from app.demo.terrain import make_terrain
+def world_for(seed: int = 7, dug: bool = False) -> World:
+    """The demo world for a seed; `dug`: the second pass, where the cameras see the site as
+    the newest survey shows it (`make_survey`: Beiling's deep bench and cut) while their DEM
+    is last year's, and the survey is a patch over Beiling (`SURVEY_WINDOW`)."""
+    from app.demo.terrain import SURVEY_WINDOW, make_survey, make_terrain
 
-    return World.build(make_terrain(seed))
+    base = make_terrain(seed)
+    if not dug:
+        return World.build(base)
+    now = make_survey(base)
+    return World.build(now, base, now.geotiff(SURVEY_WINDOW))

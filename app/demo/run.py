@@ -10,6 +10,7 @@ import secrets
 import shutil
 import threading
 import time
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import httpx
@@ -104,10 +105,13 @@ def run_demo(
     drift: tuple[float, float, float] = (0.0, 0.0, 0.0),
     drift_after_s: float = 300.0,
     check_every_s: float = 60.0,
+    stale_dem: bool = False,
 ) -> int:
     """Build or reuse the demo site, serve it and run the simulator until Ctrl-C (its
     towers' PTZ heads served and read over ONVIF; `drift`: the heads knocked off by that
-    many degrees after `drift_after_s` of script time)."""
+    many degrees after `drift_after_s` of script time). The cameras see the site as its
+    newest survey shows it; their DEM is last year's, with the survey as a patch flown
+    three days ago, or (`stale_dem`) without it."""
     import uvicorn
 
     from app.demo.render import world_for
@@ -147,18 +151,25 @@ def run_demo(
     towers: list[Tower] = []
     try:
         wait_up(base, thread)
-        world = world_for()
+        world = world_for(dug=True)
+        survey_at = None if stale_dem else datetime.now(UTC) - timedelta(days=3)
         with httpx.Client(
             base_url=base, headers={"Authorization": f"Bearer {admin_key}"}, timeout=60
         ) as c:
-            ids = ensure_site(c, world)
+            ids = ensure_site(c, world, survey_at, log=lambda m: print(m, flush=True))
             # the patrols as stored (edited on the dashboard in an earlier run, perhaps)
             stored = [c.get(f"/api/v1/cameras/{cid}/patrol").json() for cid in ids.camera_ids]
+        terrain = (
+            "stale DEM: the cameras cast on last year's terrain (no survey patch)"
+            if stale_dem
+            else "the newest survey (Beiling's deep bench) is a patch of the cameras' DEM"
+        )
         print(
             f"\nPitWatch demo: open {base}/\n"
             f"  sign in as supervisor / {creds['supervisor']}   (or admin / {creds['admin']})\n"
             f"  data: {demo_dir}   (pitwatch demo --reset starts over)\n"
             "  two tower cameras send frames and detections; alarms open within a minute or two\n"
+            f"  {terrain}\n"
             "  Ctrl-C stops everything\n",
             flush=True,
         )

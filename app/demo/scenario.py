@@ -62,6 +62,15 @@ MINES = (
         "licensed_area": rect(480, -520, 860, -180),
     },
 )
+# the licences' elevation ranges (开采标高), set on the site after the mines: Beiling may dig
+# down to +175 m (its ground lies at +181 m and above; the newest survey shows a bench at +167)
+ELEVATIONS = {
+    "Beiling sand pit": {
+        "min_elevation_m": 175.0,
+        "max_elevation_m": 240.0,
+        "vertical_datum": "1985 National Height Datum",
+    },
+}
 ZONE = {
     "name": "Reservoir protection zone",
     "description": "no excavation within the drinking-water catchment",
@@ -171,4 +180,7 @@ def machines() -> list[Machine]:
         Machine("EX-2", "excavator", [(-930, -540), (-870, -500)], 0.5),
         # legal work inside the valid licence
         Machine("BD-1", "bulldozer", [(-160, -110), (-90, -60)], 1.2, (7.0, 3.5), (60, 180, 230)),
+        # on Beiling's new deep bench, under the licence floor (app/demo/terrain.DIGS): both
+        # towers see it (Tower B at its second preset), 2.0 and 1.0 km away
+        Machine("EX-3", "excavator", [(750, -490), (805, -482)], 0.5, colour=(40, 230, 255)),
     ]

@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from datetime import datetime
 
 import httpx
 
 from app.demo.render import World
-from app.demo.scenario import CAMERAS, MINES, ZONE, lonlat
+from app.demo.scenario import CAMERAS, ELEVATIONS, MINES, ZONE, lonlat
 from app.demo.towers import MAPPING
 from app.geo.local import REFRACTION_K
 
 DEM_NAME = "Demo terrain (procedural)"
+SURVEY_NAME = "Beiling drone survey"
 
 
 @dataclass(frozen=True)
@@ -22,6 +25,8 @@ class SiteIds:
     mine_ids: list[int]
     zone_id: int
     camera_ids: list[int]
+    survey_id: int | None = None  # the newer survey patch of the DEM, when uploaded
+    notes: list[str] = field(default_factory=list)  # what the server did not take
 
 
 def _ok(r: httpx.Response) -> dict:  # type: ignore[type-arg]
@@ -36,8 +41,15 @@ def _by_name(c: httpx.Client, path: str) -> dict[str, dict]:  # type: ignore[typ
     return {x["name"]: x for x in _ok(c.get(path, params={"limit": 500}))["items"]}
 
 
-def ensure_site(c: httpx.Client, world: World) -> SiteIds:
-    """The demo site on this server, created where missing (existing parts are reused)."""
+def ensure_site(
+    c: httpx.Client,
+    world: World,
+    survey_at: datetime | None = None,
+    log: Callable[[str], None] = lambda _: None,
+) -> SiteIds:
+    """The demo site on this server, created where missing (existing parts are reused).
+    With `survey_at` and a world that has a newer survey, the survey is uploaded as a patch
+    of the cameras' DEM flown then; without it, a stored patch is removed (a stale DEM)."""
     dems = _by_name(c, "/api/v1/dems")
     if DEM_NAME in dems:
         dem_id = dems[DEM_NAME]["id"]
@@ -49,11 +61,14 @@ def ensure_site(c: httpx.Client, world: World) -> SiteIds:
                 files={"file": ("demo.tif", world.tiff, "image/tiff")},
             )
         )["id"]
+    notes: list[str] = []
+    survey_id = _ensure_survey(c, dem_id, world, survey_at, notes)
     mines = _by_name(c, "/api/v1/mines")
-    mine_ids = [
-        mines[m["name"]]["id"] if m["name"] in mines else _ok(c.post("/api/v1/mines", json=m))["id"]
-        for m in MINES
-    ]
+    mine_ids = []
+    for m in MINES:
+        got = mines.get(m["name"]) or _ok(c.post("/api/v1/mines", json=m))
+        _ensure_elevations(c, got, notes)
+        mine_ids.append(got["id"])
     zones = _by_name(c, "/api/v1/restricted-zones")
     zone_id = (
         zones[ZONE["name"]]["id"]
@@ -119,4 +134,48 @@ def ensure_site(c: httpx.Client, world: World) -> SiteIds:
         }
         _ok(c.put(f"/api/v1/cameras/{cam['id']}/patrol", json=patrol))
         camera_ids.append(cam["id"])
-    return SiteIds(dem_id, mine_ids, zone_id, camera_ids)
+    for note in notes:
+        log(f"  note: {note}")
+    return SiteIds(dem_id, mine_ids, zone_id, camera_ids, survey_id, notes)
+
+
+def _ensure_elevations(c: httpx.Client, mine: dict, notes: list[str]) -> None:  # type: ignore[type-arg]
+    """Give a mine its licence's elevation range (scenario.ELEVATIONS) where it lacks it."""
+    want = ELEVATIONS.get(mine["name"])
+    if not want or all(mine.get(k) == v for k, v in want.items()):
+        return
+    r = c.put(f"/api/v1/mines/{mine['id']}", json=want)
+    if r.status_code >= 300:
+        notes.append(f"{mine['name']}: elevation range not accepted ({r.status_code})")
+
+
+def _ensure_survey(
+    c: httpx.Client, dem_id: int, world: World, at: datetime | None, notes: list[str]
+) -> int | None:
+    """The newer survey as a patch of the DEM (uploaded when missing); with `at` None, a
+    stored one is deleted so the cameras cast on the stale DEM."""
+    if world.survey is None:
+        return None
+    r = c.get(f"/api/v1/dems/{dem_id}/surveys")
+    if r.status_code == 404:
+        notes.append("the server has no survey patches (POST /dems/{id}/surveys)")
+        return None
+    stored = [x for x in _ok(r)["items"] if x["name"] == SURVEY_NAME]
+    if at is None:
+        for x in stored:
+            _ok_empty(c.delete(f"/api/v1/dems/{x['id']}"))
+        return None
+    if stored:
+        return int(stored[0]["id"])
+    made = c.post(
+        f"/api/v1/dems/{dem_id}/surveys",
+        data={"name": SURVEY_NAME, "surveyed_at": at.isoformat(), "height_sigma_m": "0.3"},
+        files={"file": ("survey.tif", world.survey, "image/tiff")},
+    )
+    return int(_ok(made)["id"])
+
+
+def _ok_empty(r: httpx.Response) -> None:
+    """Raise on an error answer without a body to read."""
+    if r.status_code >= 300:
+        raise RuntimeError(f"{r.request.method} {r.request.url.path}: {r.status_code}")

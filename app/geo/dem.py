@@ -1,23 +1,26 @@
-"""Elevation models: GeoTIFF ingest into a metric float32 grid, and bilinear sampling."""
+"""Elevation models: GeoTIFF ingest into a stored metric COG, grids and bilinear sampling."""
 
 from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+import rasterio
 from affine import Affine
 from pyproj import CRS
 from pyproj.crs import ProjectedCRS
 from pyproj.crs.coordinate_operation import UTMConversion
-from rasterio.enums import ColorInterp, Resampling
+from rasterio.enums import ColorInterp
 from rasterio.errors import RasterioError
-from rasterio.io import MemoryFile
-from rasterio.warp import calculate_default_transform, reproject
+from rasterio.io import DatasetReader
+from rasterio.warp import calculate_default_transform
 
 from app.geo.crs import is_metric_projected, utm_crs_for
 from app.geo.datums import DEFAULT_MAX_ERROR_M, DatumLink, SiteTransformation, link_for
+from app.geo.dem_store import Stats, gdal_env, normalise, staging_profile, to_cog, warp, workdir
 from app.geo.errors import GeoError
 from app.geo.rasters import open_geotiff
 
@@ -99,62 +102,55 @@ class DemGrid:
 
 @dataclass(frozen=True)
 class PreparedDem:
-    """A DEM ready to store: the grid, its GeoTIFF blob and what describes it."""
+    """A DEM ready to store: its COG blob and what describes it (no decoded grid held)."""
 
-    grid: DemGrid
     blob: bytes
     sha256: str
     source_crs: str
     resampled: bool
+    crs: CRS
+    transform: Affine
+    shape: tuple[int, int]
+    link: DatumLink
+    facts: dict[str, object]
+
+    @property
+    def grid(self) -> DemGrid:
+        """The whole grid decoded from the blob (for small DEMs: tests, the demo)."""
+        return grid_from_geotiff(self.blob, self.link.record())
 
 
-def _read_single_band(
-    data: bytes, nodata_override: float | None, max_cells: int | None
-) -> tuple[np.ndarray, Affine, CRS]:
-    """Open an uploaded GeoTIFF (safely, size checked first), check it is one band of heights."""
+def _check_source(src: DatasetReader) -> CRS:
+    """A DEM is one band of heights, with a CRS, north-up; its CRS."""
+    if src.count != 1:
+        raise GeoError(
+            f"raster has {src.count} bands; a DEM has exactly one band of heights "
+            "(is this a colour image?)",
+            "file",
+        )
+    if src.colorinterp and src.colorinterp[0] == ColorInterp.palette:
+        raise GeoError("raster is a palette colour image, not heights", "file")
+    if src.crs is None:
+        raise GeoError("raster has no CRS; a DEM must say where it is", "file")
     try:
-        with open_geotiff(data, "file", max_cells) as src:
-            if src.count != 1:
-                raise GeoError(
-                    f"raster has {src.count} bands; a DEM has exactly one band of heights "
-                    "(is this a colour image?)",
-                    "file",
-                )
-            if src.colorinterp and src.colorinterp[0] == ColorInterp.palette:
-                raise GeoError("raster is a palette colour image, not heights", "file")
-            if src.crs is None:
-                raise GeoError("raster has no CRS; a DEM must say where it is", "file")
-            try:
-                crs = CRS.from_user_input(src.crs.to_wkt())
-            except Exception as exc:
-                raise GeoError(f"raster CRS is unknown: {exc}", "file") from exc
-            if not (crs.is_geographic or crs.is_projected):
-                raise GeoError(f"raster CRS {crs.name!r} is not geographic or projected", "file")
-            t = src.transform
-            if t.b != 0 or t.d != 0 or t.e >= 0:
-                raise GeoError("raster is rotated or not north-up", "file")
-            raw = src.read(1, masked=False)
-            nodata = nodata_override if nodata_override is not None else src.nodata
-    except RasterioError as exc:
-        raise GeoError(f"file is not a raster GDAL can read: {str(exc)[:120]}", "file") from exc
-    mask = ~np.isfinite(raw)
-    if nodata is not None and np.isfinite(nodata):
-        mask |= raw == np.float64(nodata)  # compared in float64 (buffered, no copy)
-    band = raw.astype(np.float32)  # no float64 copy: a 100 M cell grid stays within budget
-    del raw
-    band[mask] = np.nan
-    return band, t, crs
+        crs = CRS.from_user_input(src.crs.to_wkt())
+    except Exception as exc:
+        raise GeoError(f"raster CRS is unknown: {exc}", "file") from exc
+    if not (crs.is_geographic or crs.is_projected):
+        raise GeoError(f"raster CRS {crs.name!r} is not geographic or projected", "file")
+    t = src.transform
+    if t.b != 0 or t.d != 0 or t.e >= 0:
+        raise GeoError("raster is rotated or not north-up", "file")
+    return crs
 
 
-def _to_metric(
-    band: np.ndarray, t: Affine, crs: CRS, link: DatumLink, max_cells: int | None = None
-) -> tuple[np.ndarray, Affine, CRS, bool]:
-    """Resample a grid in degrees (or non-metre units) to the UTM zone of its centre, on
-    the grid's own datum (a pure projection: no datum shift happens in the resampling)."""
-    if is_metric_projected(crs):
-        return band, t, crs, False
-    lon, lat = link.to_wgs84(*outline(t, band.shape))
-    rows, cols = band.shape
+def _metric_target(
+    t: Affine, shape: tuple[int, int], crs: CRS, link: DatumLink, max_cells: int | None
+) -> tuple[CRS, Affine, int, int]:
+    """The UTM grid (zone of the centre, on the grid's own datum: a pure projection, no
+    datum shift in the resampling) for a grid in degrees or non-metre units."""
+    lon, lat = link.to_wgs84(*outline(t, shape))
+    rows, cols = shape
     left, top = t.c, t.f
     right, bottom = left + t.a * cols, top + t.e * rows
     utm = utm_crs_for(
@@ -179,101 +175,115 @@ def _to_metric(
             f"limit of {max_cells:,}",
             "file",
         )
-    out = np.full((dh, dw), np.nan, dtype=np.float32)
-    reproject(
-        band,
-        out,
-        src_transform=t,
-        src_crs=crs,
-        dst_transform=dst_t,
-        dst_crs=dst_crs,
-        src_nodata=np.nan,
-        dst_nodata=np.nan,
-        resampling=Resampling.bilinear,
-    )
-    return out, dst_t, dst_crs, True
+    return dst_crs, dst_t, int(dh), int(dw)
 
 
 def grid_to_geotiff(grid: DemGrid) -> bytes:
-    """Encode a grid as a deflate-compressed float32 GeoTIFF with NaN no-data."""
+    """Encode a grid as the stored COG (tiled, compressed, with overviews)."""
     rows, cols = grid.shape
-    profile = {
-        "driver": "GTiff",
-        "width": cols,
-        "height": rows,
-        "count": 1,
-        "dtype": "float32",
-        "crs": grid.crs.to_wkt(),
-        "transform": grid.transform,
-        "nodata": float("nan"),
-        "compress": "deflate",
-        "predictor": 3,
-        "tiled": True,
-        "blockxsize": 256,
-        "blockysize": 256,
-    }
-    with MemoryFile() as mem:
-        with mem.open(**profile) as dst:
-            dst.write(grid.heights, 1)
-        return bytes(mem.read())
+    with gdal_env(), workdir() as tmp:
+        staged = Path(tmp) / "grid.tif"
+        prof = staging_profile(grid.crs, grid.transform, rows, cols)
+        with rasterio.open(staged, "w", **prof) as dst:
+            dst.write(np.asarray(grid.heights, dtype=np.float32), 1)
+        return to_cog(staged, Path(tmp) / "cog.tif")
 
 
-def grid_from_geotiff(blob: bytes, link: dict[str, Any] | None = None) -> DemGrid:
-    """Decode a stored DEM blob with its stored datum link (a record from `DatumLink`)."""
+def grid_from_geotiff(blob: bytes | Path, link: dict[str, Any] | None = None) -> DemGrid:
+    """Decode a whole stored DEM blob with its stored datum link (a record from `DatumLink`)."""
     with open_geotiff(blob, "data") as src:
         crs = CRS.from_wkt(src.crs.to_wkt())
         heights = np.asarray(src.read(1), dtype=np.float32)
-        stored = DatumLink.from_record(crs, link) if link else None
-        if stored is not None:
-            stored.forward()  # a record PROJ can no longer build is a GeoError here, not later
+        stored = stored_link(crs, link)
         return DemGrid(heights, src.transform, crs, stored)  # type: ignore[arg-type]
 
 
+def stored_link(crs: CRS, link: dict[str, Any] | None) -> DatumLink | None:
+    """The stored datum link of a DEM (None: none recorded, the policy chooses)."""
+    stored = DatumLink.from_record(crs, link) if link else None
+    if stored is not None:
+        stored.forward()  # a record PROJ can no longer build is a GeoError here, not later
+    return stored
+
+
 def prepare_dem(
-    data: bytes,
+    data: bytes | Path,
     nodata_override: float | None = None,
     site: SiteTransformation | None = None,
     max_error_m: float = DEFAULT_MAX_ERROR_M,
     max_cells: int | None = None,
 ) -> PreparedDem:
-    """Read an uploaded GeoTIFF, tie its datum to WGS84, normalise no-data, make it metric.
+    """Read an uploaded GeoTIFF (bytes, or the path of the spooled upload), tie its datum
+    to WGS84, normalise no-data, make it metric, store it as a COG, strip by strip.
 
     The datum link is chosen (or refused) on the source CRS and the data's extent; a
     resampled grid keeps the same transformation, on a UTM projection of the same datum.
     `max_cells` caps the declared size of the upload and of its resampled grid.
     """
-    if not data:
+    if not isinstance(data, Path) and not data:
         raise GeoError("file is empty", "file")
-    band, t, crs = _read_single_band(data, nodata_override, max_cells)
-    src_label = crs.to_wkt()
-    xs, ys = outline(t, band.shape)
-    link = link_for(crs, xs, ys, site, max_error_m, field="file")
-    band, t, metric, resampled = _to_metric(band, t, crs, link, max_cells)
+    with gdal_env(), workdir() as tmp:
+        staged = Path(tmp) / "staged.tif"
+        try:
+            with open_geotiff(data, "file", max_cells) as src:
+                crs = _check_source(src)
+                t, shape = src.transform, (src.height, src.width)
+                nodata = nodata_override if nodata_override is not None else src.nodata
+                link = link_for(crs, *outline(t, shape), site, max_error_m, field="file")
+                resampled = not is_metric_projected(crs)
+                target = _metric_target(t, shape, crs, link, max_cells) if resampled else None
+                stats = normalise(src, nodata, staged, crs)
+            metric = crs
+            if target is not None:
+                metric, t, rows, cols = target
+                shape = (rows, cols)
+                warped = Path(tmp) / "warped.tif"
+                stats = warp(staged, warped, metric, t, rows, cols)
+                staged.unlink()
+                staged = warped
+        except RasterioError as exc:
+            raise GeoError(f"file is not a raster GDAL can read: {str(exc)[:120]}", "file") from exc
+        if not stats.finite:
+            raise GeoError("raster holds no valid heights (all no-data)", "file")
+        blob = to_cog(staged, Path(tmp) / "cog.tif")
     if resampled and link.method != "none":
         # the same transformation, reached through the pure UTM -> source re-projection
         link = link.through(metric, crs.source_crs if crs.is_bound and crs.source_crs else crs)
     elif resampled:
-        link = link_for(metric, *outline(t, band.shape), field="file")
-    if not np.isfinite(band).any():
-        raise GeoError("raster holds no valid heights (all no-data)", "file")
-    grid = DemGrid(band, t, metric, link)
+        link = link_for(metric, *outline(t, shape), field="file")
     return PreparedDem(
-        grid, grid_to_geotiff(grid), hashlib.sha256(data).hexdigest(), src_label, resampled
+        blob,
+        hashlib.sha256(blob).hexdigest(),
+        crs.to_wkt(),
+        resampled,
+        metric,
+        t,
+        shape,
+        link,
+        facts_of(metric, t, shape, link, stats),
     )
+
+
+def facts_of(
+    crs: CRS, t: Affine, shape: tuple[int, int], link: DatumLink, stats: Stats
+) -> dict[str, object]:
+    """The facts the API reports about a stored grid."""
+    unit = crs.axis_info[0].unit_conversion_factor if crs.axis_info else 1.0
+    lon, lat = link.to_wgs84(*outline(t, shape, 32))
+    return {
+        "width": int(shape[1]),
+        "height": int(shape[0]),
+        "resolution_m": [abs(t.a) * unit, abs(t.e) * unit],
+        "transform": list(t)[:6],
+        "bounds_wgs84": [float(lon.min()), float(lat.min()), float(lon.max()), float(lat.max())],
+        "min_height_m": stats.lo,
+        "max_height_m": stats.hi,
+        "nodata_fraction": float(1.0 - stats.finite / stats.total) if stats.total else 1.0,
+    }
 
 
 def describe(grid: DemGrid) -> dict[str, object]:
     """The facts the API reports about a grid."""
-    h = grid.heights
-    finite = np.isfinite(h)
-    unit = grid.crs.axis_info[0].unit_conversion_factor if grid.crs.axis_info else 1.0
-    return {
-        "width": int(h.shape[1]),
-        "height": int(h.shape[0]),
-        "resolution_m": [abs(grid.transform.a) * unit, abs(grid.transform.e) * unit],
-        "transform": list(grid.transform)[:6],
-        "bounds_wgs84": grid.bounds_wgs84(),
-        "min_height_m": float(np.nanmin(h)),
-        "max_height_m": float(np.nanmax(h)),
-        "nodata_fraction": float(1.0 - finite.mean()),
-    }
+    stats = Stats()
+    stats.add(grid.heights)
+    return facts_of(grid.crs, grid.transform, grid.shape, grid.link, stats)

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from app.geo.camera import CameraModel
+from app.geo.dem import DemGrid
 from app.geo.errors import GeoError
 from app.geo.local import REFRACTION_K, LocalFrame, curvature_coefficient, ground_scale
 from app.geo.raycast import BELOW_TERRAIN, LOCATED, STATUS_NAMES, CastResult, Terrain, cast_rays
@@ -33,6 +34,8 @@ class Site:
     min_range_m: float = 2.0
     max_range_m: float = 20_000.0
     grazing_deg: float = 2.5
+    # per-cell vertical 1-sigma (m) on frame.grid's grid (a terrain stack's), None: Sigmas'
+    height_sigma: DemGrid | None = field(default=None, compare=False)
 
     def cast(self, dirs: np.ndarray, max_range_m: float | np.ndarray | None = None) -> CastResult:
         """Cast ENU unit directions from this camera (max range defaults to the site's)."""
@@ -178,11 +181,22 @@ def _covariance(
     sv2 = sig.pixel_px**2 + (math.radians(sig.calibration_deg) * cam.k[1, 1]) ** 2
     cpx = su2 * ju[:, :, None] * ju[:, None, :] + sv2 * jv[:, :, None] * jv[:, None, :]
     u = res.horiz[ok]
-    slide = sig.dem_m / np.maximum(np.abs(res.slope_rel[ok]), 1e-6)
+    slide = _dem_sigma(site, res, ok, sig) / np.maximum(np.abs(res.slope_rel[ok]), 1e-6)
     cdem = (slide**2)[:, None, None] * u[:, :, None] * u[:, None, :]
     out = np.full((n, 2, 2), np.nan)
     out[ok] = cpx + cdem
     return out
+
+
+def _dem_sigma(site: Site, res: CastResult, ok: np.ndarray, sig: Sigmas) -> np.ndarray | float:
+    """The terrain's vertical 1-sigma at each hit: the site's per-cell one, else Sigmas'."""
+    g = site.height_sigma
+    if g is None:
+        return sig.dem_m
+    e, n = res.ground_offsets()
+    x, y = site.frame.to_dem.transform(e[ok], n[ok])
+    got = g.sample(np.asarray(x), np.asarray(y))
+    return np.where(np.isfinite(got), got, sig.dem_m)
 
 
 def ellipse_of(cov: np.ndarray) -> np.ndarray:

@@ -9,7 +9,8 @@ file), none is ever built from user input.
 from __future__ import annotations
 
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
+from pathlib import Path
 
 import rasterio
 from rasterio.errors import RasterioError
@@ -30,6 +31,9 @@ SAFE_GDAL = {
     "GDAL_VRT_ENABLE_RAWRASTERBAND": "NO",
     "GDAL_VRT_ENABLE_PYTHON": "NO",
 }
+# GDAL's block cache while a DEM is imported or read (its default, 5 % of the RAM, would let
+# one import keep over a gigabyte of decoded tiles)
+GDAL_CACHE_MB = 64
 # metadata domains that point GDAL at other datasets
 _POINTER_DOMAINS = frozenset({"OVERVIEWS"})
 
@@ -49,22 +53,36 @@ def _refuse_pointers(src: DatasetReader, own: str, field: str) -> None:
 
 @contextmanager
 def open_geotiff(
-    data: bytes, field: str = "file", max_cells: int | None = None
+    data: bytes | Path,
+    field: str = "file",
+    max_cells: int | None = None,
+    overview_level: int | None = None,
 ) -> Iterator[DatasetReader]:
-    """Open GeoTIFF bytes safely; GeoError naming `field` for anything else.
+    """Open GeoTIFF bytes (or a file PitWatch wrote itself) safely; GeoError naming `field`
+    for anything else.
 
     `max_cells` caps width x height x bands as declared by the header, checked before any
     pixel is decoded (a few kilobytes of sparse tiles can declare gigabytes).
+    `overview_level` opens that internal overview (0 = the first, half size) instead.
     """
-    if not data:
+    if (data.stat().st_size if isinstance(data, Path) else len(data)) == 0:
         raise GeoError("file is empty", field)
-    with rasterio.Env(**SAFE_GDAL), MemoryFile(data) as mem:
+    with ExitStack() as stack:
+        stack.enter_context(rasterio.Env(GDAL_CACHEMAX=GDAL_CACHE_MB, **SAFE_GDAL))
+        if isinstance(data, Path):
+            name = str(data)
+            opener = lambda **kw: rasterio.open(name, driver=ALLOWED_DRIVERS[0], **kw)  # noqa: E731
+        else:
+            mem = stack.enter_context(MemoryFile(data))
+            name = mem.name
+            opener = lambda **kw: mem.open(driver=list(ALLOWED_DRIVERS), **kw)  # noqa: E731
+        kw = {} if overview_level is None else {"overview_level": overview_level}
         try:
-            src = mem.open(driver=list(ALLOWED_DRIVERS))
+            src = opener(**kw)
         except RasterioError as exc:
             raise GeoError(
                 "file is not a raster PitWatch accepts: only GeoTIFF is (GDAL said: "
-                f"{str(exc).replace(mem.name, '<upload>')[:120]})",
+                f"{str(exc).replace(name, '<upload>')[:120]})",
                 field,
             ) from exc
         with src:
@@ -77,5 +95,5 @@ def open_geotiff(
                     f"{cells:,} cells, over the limit of {max_cells:,}",
                     field,
                 )
-            _refuse_pointers(src, mem.name, field)
+            _refuse_pointers(src, name, field)
             yield src

@@ -135,20 +135,26 @@ def timed_out(last_seen_at: datetime, now: datetime, timeout_s: float) -> End | 
     return None
 
 
-def decide(
-    track: TrackState, episodes: list[Episode], det: Observed, settings: Settings
-) -> Decision:
-    """Fold one detection into the track; what ends, what it updates, what opens."""
+def seen(track: TrackState, det: Observed) -> TrackState:
+    """The track with one more detection: newest time and position, count (no streak)."""
     t = det.captured_at
     newer = t >= track.last_seen_at or track.detection_count == 0
     moved = newer and det.latitude is not None
-    state = replace(
+    return replace(
         track,
         last_seen_at=t if newer else track.last_seen_at,
         last_latitude=det.latitude if moved else track.last_latitude,
         last_longitude=det.longitude if moved else track.last_longitude,
         detection_count=track.detection_count + 1,
     )
+
+
+def decide(
+    track: TrackState, episodes: list[Episode], det: Observed, settings: Settings
+) -> Decision:
+    """Fold one detection into the track; what ends, what it updates, what opens."""
+    t = det.captured_at
+    state = seen(track, det)
     ends: list[End] = []
     live: list[Episode] = []
     for ep in episodes:

@@ -20,6 +20,8 @@ class Relation(StrEnum):
     CROSS_BORDER = "cross_border"
     ILLEGAL_MINING = "illegal_mining"
     RESTRICTED_ZONE = "restricted_zone"
+    BELOW_FLOOR = "below_floor"  # inside the licence, below its floor elevation
+    ABOVE_CEILING = "above_ceiling"  # inside the licence, above its ceiling elevation
     UNCERTAIN = "uncertain"
     IGNORED = "ignored"
     UNLOCATED = "unlocated"
@@ -40,6 +42,8 @@ class AlarmKind(StrEnum):
     EXPIRED_LICENCE = "expired_licence"
     RESTRICTED_ZONE = "restricted_zone"
     NEAR_BOUNDARY = "near_boundary"
+    BELOW_FLOOR = "below_floor"
+    ABOVE_CEILING = "above_ceiling"
     # raised by the camera checks, not by a detection: the camera's positions can't be trusted
     CAMERA_FAULT = "camera_fault"
 
@@ -65,6 +69,7 @@ class EndReason(StrEnum):
     UNSEEN = "unseen"
     BACK_INSIDE = "back_inside"
     RECOVERED = "recovered"  # a camera_fault: the camera's checks are fine again
+    MERGED = "merged"  # its track joined a machine another camera's alarm already covers
 
 
 class Level(StrEnum):
@@ -94,6 +99,7 @@ class EventType(StrEnum):
     CAMERA_OBSCURED = "camera.obscured"
     CAMERA_RECOVERED = "camera.recovered"
     CAMERA_CHECKED = "camera.checked"
+    TRACK_UPDATED = "track.updated"
 
 
 # the relations of a detection that raise an alarm (camera_fault comes from the camera checks)
@@ -133,6 +139,7 @@ LIVE_EVENTS: tuple[str, ...] = tuple(
         _E.DETECTION_LOCATED,
         _E.CAMERA_FRAME,
         _E.CAMERA_CHECKED,
+        _E.TRACK_UPDATED,
     )
 )
 
@@ -145,6 +152,8 @@ RelationName = Literal[
     "cross_border",
     "illegal_mining",
     "restricted_zone",
+    "below_floor",
+    "above_ceiling",
     "uncertain",
     "ignored",
     "unlocated",
@@ -156,6 +165,8 @@ AlarmKindName = Literal[
     "expired_licence",
     "restricted_zone",
     "near_boundary",
+    "below_floor",
+    "above_ceiling",
     "camera_fault",
 ]
 AlarmStatusName = Literal["open", "acknowledged", "resolved"]
@@ -185,6 +196,8 @@ LABELS: dict[str, str] = {
     Relation.CROSS_BORDER: "cross-border",
     Relation.ILLEGAL_MINING: "illegal mining",
     Relation.RESTRICTED_ZONE: "restricted zone",
+    Relation.BELOW_FLOOR: "below the licence floor",
+    Relation.ABOVE_CEILING: "above the licence ceiling",
     Relation.UNCERTAIN: "uncertain",
     Relation.IGNORED: "ignored",
     Relation.UNLOCATED: "unlocated",
@@ -197,6 +210,7 @@ LABELS: dict[str, str] = {
     EndReason.UNSEEN: "not seen any more",
     EndReason.BACK_INSIDE: "back inside",
     EndReason.RECOVERED: "camera recovered",
+    EndReason.MERGED: "merged into the alarm of the same machine seen by another camera",
     Level.WARNING: "warning",
     Level.VIOLATION: "violation",
 }

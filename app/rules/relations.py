@@ -11,6 +11,13 @@ classes that are not mining equipment are `ignored` → inside a licence (the de
 valid licences first): uncertain if straddled, else near_boundary / inside /
 expired_licence → outside every licence: uncertain if the nearest boundary is straddled,
 else cross_border (nearest monitored mine within its radius) or illegal_mining.
+
+Elevation limits (issue 19): a point `inside` or `near_boundary` a valid licence whose
+part (of a MultiPolygon) has a floor or ceiling in force is `below_floor` when its height
+is below the floor by more than its vertical sigma, `above_ceiling` when above the ceiling
+by more (`app/rules/elevations.py` `compare`), and only when it is surely inside
+horizontally (p_outside < 0.05); an unknown height keeps the horizontal relation, as do
+`uncertain` (straddling) and every relation outside the licence.
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ import numpy as np
 from scipy.special import ndtr
 
 from app.geo.pnpoly import Rings, contains, nearest_boundary
+from app.rules import elevations
 from app.rules.kinds import Relation
 from app.rules.licences import valid_on as licence_valid_on
 
@@ -40,6 +48,21 @@ class Area:
     warning_band_m: float = 20.0
     cross_border_radius_m: float = 500.0
     monitored: bool = True
+    # elevation range in force per polygon part: (lon/lat rings of the part, (floor,
+    # ceiling)); empty: no limits. One entry (or equal ranges) needs no part test.
+    part_ranges: tuple[tuple[Rings, elevations.Range], ...] = ()
+
+    def range_at(self, lon: float, lat: float) -> elevations.Range:
+        """(floor, ceiling) in force at a point inside the area ((None, None): no limit)."""
+        if not self.part_ranges:
+            return (None, None)
+        if len({r for _, r in self.part_ranges}) == 1:
+            return self.part_ranges[0][1]
+        x, y = np.array([lon], float), np.array([lat], float)
+        for rings, rng in self.part_ranges:
+            if contains(rings, x, y)[0]:
+                return rng
+        return (None, None)
 
     def valid_on(self, day: date) -> bool:
         """Whether the licence is valid that day (open ends are unbounded)."""
@@ -56,6 +79,7 @@ class Verdict:
     distance_m: float | None = None  # signed distance to the deciding licence boundary
     p_outside: float | None = None  # probability of being outside the deciding licence
     reason: str | None = None
+    elevation_excess_m: float | None = None  # below_floor / above_ceiling: metres beyond
 
 
 @dataclass(frozen=True)
@@ -100,14 +124,42 @@ def classify(
     licences: list[Area],
     zones: list[Area],
     mining_classes: frozenset[str],
+    height: np.ndarray | None = None,
+    sigma_z: np.ndarray | None = None,
 ) -> list[Verdict]:
-    """The relation of each located point (arrays of one batch)."""
+    """The relation of each located point (arrays of one batch); `height` (m, the DEM's
+    vertical datum) and its 1-sigma `sigma_z` per point (NaN: unknown) decide the
+    elevation limits."""
     lic = [_measure(a, lon, lat, e, n, cov) for a in licences]
     zon = [_measure(z, lon, lat, e, n, cov) for z in zones]
     out = []
     for k, cls in enumerate(classes):
-        out.append(_one(k, cls, day, licences, lic, zones, zon, mining_classes))
+        v = _one(k, cls, day, licences, lic, zones, zon, mining_classes)
+        if height is not None:
+            sz = float(sigma_z[k]) if sigma_z is not None else float("nan")
+            v = _vertical(v, licences, float(lon[k]), float(lat[k]), float(height[k]), sz)
+        out.append(v)
     return out
+
+
+def _vertical(
+    v: Verdict, licences: list[Area], lon: float, lat: float, h: float, sz: float
+) -> Verdict:
+    """A verdict inside a licence turned below_floor / above_ceiling by its height."""
+    if v.relation not in (Relation.INSIDE, Relation.NEAR_BOUNDARY) or v.mine_id is None:
+        return v
+    if v.p_outside is None or not v.p_outside < STRADDLE[0]:
+        return v  # perhaps outside the licence: its limits may not apply
+    area = next((a for a in licences if a.id == v.mine_id), None)
+    if area is None:
+        return v
+    got = elevations.compare(h, sz, area.range_at(lon, lat))
+    if got.relation is None or got.excess_m is None or got.limit_m is None:
+        return v
+    where = "below the licence floor" if got.relation == "below_floor" else "above the ceiling"
+    sig = f" ± {sz:.1f} m" if np.isfinite(sz) else ""
+    reason = f"{got.excess_m:.1f} m {where} {got.limit_m:+g} m (height {h:.1f} m{sig})"
+    return Verdict(got.relation, v.mine_id, None, v.distance_m, v.p_outside, reason, got.excess_m)
 
 
 def _one(

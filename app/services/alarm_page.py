@@ -21,7 +21,8 @@ from app.geo.datums import DatumLink
 from app.geo.errors import GeoError
 from app.rules import licences
 from app.services import alarms as alarm_service
-from app.services.evidence import crop_box
+from app.services import mine_elevations
+from app.services.evidence import camera_evidence, crop_box
 
 REPLAY_LIMIT = 2000  # detections listed in a replay (an episode longer than that is cut)
 PTZ_SAME = 1e-6  # a frame at another PTZ would put the boxes in the wrong place
@@ -73,6 +74,7 @@ def _mine(m: Mine, opened: date, today: date) -> dict[str, Any]:
         "crs": m.source_crs,
         "licensed_area": m.licensed_area,
         "warning_band_m": m.warning_band_m,
+        **mine_elevations.answer(m),
     }
 
 
@@ -132,13 +134,47 @@ def facts(session: Session, a: Alarm, today: date | None = None) -> dict[str, An
     }
 
 
-def page(session: Session, alarm_id: int, today: date | None = None) -> dict[str, Any]:
-    """The alarm's detail (alarm, detections, track path, audit) with the page's facts."""
+def camera_views(session: Session, a: Alarm, window_s: float) -> list[dict[str, Any]]:
+    """Every camera's evidence of the alarm, its own camera first: the picture's url (null
+    when no frame of that camera is kept near the alarm), frame and detection."""
+    ids = [a.camera_id, *(c for c in (a.camera_ids or []) if c != a.camera_id)]
+    names = dict(session.execute(select(Camera.id, Camera.name).where(Camera.id.in_(ids))).all())
+    base = f"/api/v1/alarms/{a.id}/evidence.jpg"
+    out = []
+    for cid in ids:
+        if cid == a.camera_id:
+            frame = session.get(Frame, a.evidence_frame_id) if a.evidence_frame_id else None
+            det_id = a.opening_detection_id if frame is not None else None
+            url = base
+        else:
+            frame, det = camera_evidence(session, a, cid, window_s)
+            det_id = det.id if det is not None else None
+            url = f"{base}?camera_id={cid}"
+        out.append(
+            {
+                "camera_id": cid,
+                "camera_name": names.get(cid),
+                "own": cid == a.camera_id,
+                "url": url if frame is not None else None,
+                "frame_id": frame.id if frame is not None else None,
+                "captured_at": frame.captured_at if frame is not None else None,
+                "detection_id": det_id,
+            }
+        )
+    return out
+
+
+def page(
+    session: Session, alarm_id: int, today: date | None = None, window_s: float = 30.0
+) -> dict[str, Any]:
+    """The alarm's detail (alarm, detections, track path, audit) with the page's facts and
+    every camera's evidence (frames within `window_s` of their detection)."""
     d = alarm_service.detail(session, alarm_id)
     a = d["alarm"]
     return {
         **d,
         **facts(session, a, today),
+        "camera_evidence": camera_views(session, a, window_s),
         "evidence_url": f"/api/v1/alarms/{a.id}/evidence.jpg" if a.evidence_frame_id else None,
         "sheet_url": f"/api/v1/alarms/{a.id}/sheet.html",
         "export_url": f"/api/v1/alarms/{a.id}/export.json",

@@ -22,7 +22,16 @@ from app.db.detection_models import Track
 from app.db.frame_models import Frame
 from app.db.models import Mine
 from app.rules import incidents as incident_rule
-from app.rules.episodes import Decision, Episode, Settings, TrackState, decide, fold, timed_out
+from app.rules.episodes import (
+    Decision,
+    Episode,
+    Settings,
+    TrackState,
+    decide,
+    fold,
+    seen,
+    timed_out,
+)
 from app.rules.kinds import AlarmKind, AlarmStatus
 from app.services import incidents
 from app.services.announce import Change, Snapshot, alarm_changed, snapshot
@@ -170,6 +179,11 @@ def end_stale(session: Session, now: datetime, timeout_s: float) -> int:
         if gone is not None:
             end(session, a, gone.at, gone.reason)
     return len(stale)
+
+
+def seen_by(track: Track, det: DetRow) -> None:
+    """Note a detection on a track whose alarm rule runs on another (its site track's lead)."""
+    _store(track, seen(_state(track), det), TRACK_FIELDS)
 
 
 def apply(st: RuleState, track: Track, det: DetRow) -> Alarm | None:

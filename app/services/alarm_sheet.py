@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session
 
 from app.errors import ConflictError, NotFoundError
 from app.rules.kinds import LABELS
-from app.services import evidence
+from app.services import evidence, mine_elevations
 from app.services.alarm_page import page
 
 CATALOGUES = Path(__file__).resolve().parents[2] / "static" / "i18n"
@@ -183,6 +183,9 @@ def facts_rows(w: Words, d: dict[str, Any], zone: tzinfo | None) -> list[str]:
             _row(e(w.t("detail.fact_licence")), e(mine["licence_no"]), "licence"),
             _row(e(w.t("detail.fact_validity")), e(validity_text(w, mine)), "validity"),
         ]
+        elev = mine_elevations.words(w.t, mine)  # the licence's elevation limits (issue 19)
+        if elev:
+            rows.append(_row(e(w.t("detail.fact_elevation")), e(elev), "elevation"))
     else:
         rows.append(_row(e(w.t("detail.fact_mine")), e(w.t("detail.no_mine")), "mine"))
     if d["zone"] is not None:

@@ -107,6 +107,8 @@ def alarm_event(a: Alarm) -> dict[str, Any]:
         "zone_id": a.zone_id,
         "camera_id": a.camera_id,
         "track_id": a.track_id,
+        "site_track_id": a.site_track_id,
+        "camera_ids": a.camera_ids,
         "latitude": a.latitude,
         "longitude": a.longitude,
         "detection_count": a.detection_count,

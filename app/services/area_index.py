@@ -23,7 +23,8 @@ from app.db.models import Camera, Mine, RestrictedZone
 from app.geo.antimeridian import joined_rings
 from app.geo.georef import Site
 from app.geo.pnpoly import Rings
-from app.geo.rings import geojson_rings
+from app.geo.rings import geojson_polygons, geojson_rings
+from app.rules import elevations
 from app.rules.relations import Area
 
 _lock = threading.Lock()
@@ -102,7 +103,19 @@ def _prepare(site: Site, key: tuple[Any, ...], gj: dict[str, Any], **kw: Any) ->
 
 
 _MINE_COLS = ("valid_from", "valid_to", "warning_band_m", "cross_border_radius_m")
-_RULE_COLS = ("alarm_inertia", "alarm_min_dwell_s")
+_RULE_COLS = ("alarm_inertia", "alarm_min_dwell_s", *elevations.MINE_COLUMNS)
+
+
+def part_ranges(row: dict[str, Any]) -> tuple[tuple[Rings, elevations.Range], ...]:
+    """Each polygon part's lon/lat rings with the elevation range in force there (empty
+    when the licence sets no limit)."""
+    polys = geojson_polygons(row["licensed_area"])
+    ranges = elevations.part_ranges(
+        row["min_elevation_m"], row["max_elevation_m"], row["part_elevations"], len(polys)
+    )
+    if all(r == (None, None) for r in ranges):
+        return ()
+    return tuple((Rings.of(p), r) for p, r in zip(polys, ranges, strict=True))
 
 
 def mine_rules(
@@ -139,6 +152,7 @@ def areas_near(
                 m["licensed_area"],
                 id=i,
                 monitored=i in monitored,
+                part_ranges=part_ranges(m),
                 **{c: m[c] for c in _MINE_COLS},
             )
         )

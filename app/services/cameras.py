@@ -53,9 +53,16 @@ def _mines(session: Session, ids: list[int]) -> list[Mine]:
 
 def ground_height(session: Session, dem_id: int, lat: float, lon: float) -> float:
     """DEM height under a WGS84 point; InvalidError when off the DEM or on no-data."""
-    if session.get(Dem, dem_id) is None:
+    dem = session.get(Dem, dem_id)
+    if dem is None:
         raise InvalidError(f"no DEM {dem_id}", ["body", "dem_id"])
-    grid = dem_cache.get_grid(session, dem_id)
+    if dem.base_dem_id is not None:
+        raise InvalidError(
+            f"DEM {dem_id} is a survey patch of DEM {dem.base_dem_id}; give the camera the "
+            f"base DEM {dem.base_dem_id} (its surveys are applied by time)",
+            ["body", "dem_id"],
+        )
+    grid = dem_cache.get_window(session, dem_id, lat, lon, 0.0)  # the cells around it
     x, y = grid.link.from_wgs84(lon, lat)
     if not grid.contains(x, y):
         raise InvalidError(

@@ -55,10 +55,14 @@ class DetRow:
     p_outside: float | None
     track_id: int | None
     alarm_id: int | None = None
+    site_track_id: int | None = None
+    position_source: str | None = None  # fused | single, for a located row
+    single_position: dict[str, Any] | None = None  # this camera's terrain hit, when fused
     id: int | None = None
+    fusion: dict[str, Any] | None = None  # how it was fused (answered, not stored)
 
 
-_FIELDS = tuple(f.name for f in fields(DetRow) if f.name != "id")
+_FIELDS = tuple(f.name for f in fields(DetRow) if f.name not in ("id", "fusion"))
 
 
 @cache

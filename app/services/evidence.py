@@ -9,9 +9,11 @@ one is set) along the bottom."""
 from __future__ import annotations
 
 from datetime import UTC, date, datetime, tzinfo
+from typing import Any
 
 import cv2
 import numpy as np
+from sqlalchemy import and_, select
 from sqlalchemy.orm import Session
 
 from app.db.alarm_models import Alarm
@@ -25,14 +27,17 @@ from app.geo.errors import GeoError
 from app.geo.overlay import polygon_overlay
 from app.rules import licences
 from app.services.alarms import get_alarm
+from app.services.frames import nearest_frame
 from app.services.views import View, overlay_items, view
 
 COLORS = {  # BGR
     "licensed_area": (60, 200, 60),
     "licensed_area_expired": (177, 143, 255),  # the dashboard's --licence-expired (pink)
     "restricted_zone": (40, 40, 230),
+    "floor_contour": (77, 192, 255),  # the dashboard's --overlay-floor_contour (amber)
     "box": (0, 200, 255),
 }
+PTZ_SAME = 1e-6  # a frame at another PTZ would put the box in the wrong place
 
 
 def _items(session: Session, v: View, a: Alarm, day: date) -> list[dict]:  # type: ignore[type-arg]
@@ -84,15 +89,81 @@ def stamp_time(at: datetime, zone: tzinfo | None = None) -> str:
     return f"{local:%Y-%m-%d %H:%M:%S} {off[:3]}:{off[3:5]}"
 
 
-def render(session: Session, alarm_id: int, zone: tzinfo | None = None) -> bytes:
-    """JPEG of the alarm's evidence frame with its annotations (times in `zone`, else UTC)."""
+def _same_ptz(f: Frame, d: Detection) -> bool:
+    """Whether a frame was taken at the detection's PTZ (its box belongs on it)."""
+    return all(
+        abs(x - y) <= PTZ_SAME for x, y in ((f.pan, d.pan), (f.tilt, d.tilt), (f.zoom, d.zoom))
+    )
+
+
+def _nearest_detection(session: Session, cond: Any, at: datetime) -> Detection | None:
+    """The detection meeting `cond` captured nearest `at` (one before, one after, looked at)."""
+    after = session.scalar(
+        select(Detection)
+        .where(cond, Detection.captured_at >= at)
+        .order_by(Detection.captured_at, Detection.id)
+        .limit(1)
+    )
+    before = session.scalar(
+        select(Detection)
+        .where(cond, Detection.captured_at < at)
+        .order_by(Detection.captured_at.desc(), Detection.id.desc())
+        .limit(1)
+    )
+    found = [d for d in (after, before) if d is not None]
+    return min(found, key=lambda d: abs((d.captured_at - at).total_seconds()), default=None)
+
+
+def camera_evidence(
+    session: Session, a: Alarm, camera_id: int, window_s: float
+) -> tuple[Frame | None, Detection | None]:
+    """Another camera's evidence of a multi-camera alarm: its detection nearest the opening
+    (linked to the alarm, else of the alarm's site track; one that came with its frame
+    first) and that frame, else the camera's frame nearest the detection (nearest the
+    opening without one) within `window_s`; the box only on a frame at the detection's PTZ.
+    NotFoundError when the camera is not one of the alarm's."""
+    if camera_id not in (a.camera_ids or [a.camera_id]):
+        raise NotFoundError(f"camera {camera_id} did not see alarm {a.id}")
+    mine = Detection.camera_id == camera_id
+    links = [Detection.alarm_id == a.id]
+    if a.site_track_id is not None:
+        links.append(Detection.site_track_id == a.site_track_id)
+    det = None
+    for link in links:
+        det = _nearest_detection(
+            session, and_(mine, link, Detection.frame_id.is_not(None)), a.opened_at
+        ) or _nearest_detection(session, and_(mine, link), a.opened_at)
+        if det is not None:
+            break
+    frame = session.get(Frame, det.frame_id) if det is not None and det.frame_id else None
+    at = det.captured_at if det is not None else a.opened_at
+    frame = frame or nearest_frame(session, camera_id, at, window_s)
+    if frame is None or det is None or not _same_ptz(frame, det):
+        return frame, None
+    return frame, det
+
+
+def render(
+    session: Session,
+    alarm_id: int,
+    zone: tzinfo | None = None,
+    camera_id: int | None = None,
+    window_s: float = 30.0,
+) -> bytes:
+    """JPEG of the alarm's evidence frame with its annotations (times in `zone`, else UTC);
+    with `camera_id` another of its cameras' (`camera_evidence`, frames within `window_s`)."""
     a = get_alarm(session, alarm_id)
-    if a.evidence_frame_id is None:
-        raise NotFoundError(f"alarm {alarm_id} has no evidence frame")
-    frame = session.get(Frame, a.evidence_frame_id)
-    det = session.get(Detection, a.opening_detection_id) if a.opening_detection_id else None
-    if frame is None:
-        raise NotFoundError(f"alarm {alarm_id} has no evidence frame")
+    if camera_id is not None and camera_id != a.camera_id:
+        frame, det = camera_evidence(session, a, camera_id, window_s)
+        if frame is None:
+            raise NotFoundError(f"camera {camera_id} has no frame kept near alarm {alarm_id}")
+    else:
+        if a.evidence_frame_id is None:
+            raise NotFoundError(f"alarm {alarm_id} has no evidence frame")
+        frame = session.get(Frame, a.evidence_frame_id)
+        det = session.get(Detection, a.opening_detection_id) if a.opening_detection_id else None
+        if frame is None:
+            raise NotFoundError(f"alarm {alarm_id} has no evidence frame")
     try:  # a stored frame declares the size it was checked at, or it is not drawn
         img = images.decode(
             frame.jpeg, frame.width * frame.height, "file", ("jpeg",), cv2.IMREAD_COLOR
@@ -117,7 +188,8 @@ def render(session: Session, alarm_id: int, zone: tzinfo | None = None) -> bytes
             img, (org[0] - 2, org[1] - th - 4), (org[0] + tw + 2, org[1] + 4), (0, 0, 0), -1
         )
         cv2.putText(img, label, org, cv2.FONT_HERSHEY_SIMPLEX, scale, COLORS["box"], 1, cv2.LINE_AA)
-    stamp = f"#{a.id} {a.kind} {stamp_time(frame.captured_at, zone)}"
+    cam = "" if frame.camera_id == a.camera_id else f" cam {frame.camera_id}"
+    stamp = f"#{a.id} {a.kind}{cam} {stamp_time(frame.captured_at, zone)}"
     cv2.putText(
         img,
         stamp,

@@ -3,11 +3,12 @@ unit of work (DESIGN.md §6, §9)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
 import numpy as np
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 from sqlalchemy.orm.attributes import flag_modified
 
@@ -21,11 +22,22 @@ from app.rules.episodes import Settings as EpisodeSettings
 from app.rules.incidents import Settings as IncidentSettings
 from app.rules.kinds import DetectionStatus, EventType, Relation
 from app.rules.relations import Verdict, classify
-from app.services import events, idempotency
-from app.services.alarm_rules import TRACK_FIELDS, Rules, RuleState, apply, end_stale
+from app.services import events, idempotency, terrain
+from app.services.alarm_rules import TRACK_FIELDS, Rules, RuleState, apply, end_stale, seen_by
 from app.services.area_index import areas_near, mine_rules
 from app.services.camera_cache import CameraState, camera_state
 from app.services.detections import DetRow, insert_rows
+from app.services.frames import nearest_frame
+from app.services.fusion import (
+    FUSED,
+    SINGLE,
+    Fusion,
+    FusionConfig,
+    fuse,
+    record_points,
+    sigma_z,
+    with_fused,
+)
 from app.services.ptz import native as native_ptz
 from app.services.tracks import Gates, Want, resolve_tracks
 from app.services.views import View, view_of
@@ -39,6 +51,7 @@ class IngestConfig:
     gates: Gates
     mining_classes: frozenset[str]
     max_future_s: float
+    fusion: FusionConfig = field(default_factory=FusionConfig)
 
     @classmethod
     def from_settings(cls, s: Settings) -> IngestConfig:
@@ -53,6 +66,13 @@ class IngestConfig:
             Gates(s.track_gate_m, s.track_gate_s),
             s.mining_class_set(),
             s.max_future_s,
+            FusionConfig(
+                max_skew_s=s.fusion_max_skew_s,
+                gate_chi2=s.fusion_gate_chi2,
+                min_angle_deg=s.fusion_min_angle_deg,
+                speed_mps=s.fusion_speed_mps,
+                terrain_change_m=s.fusion_terrain_change_m,
+            ),
         )
 
 
@@ -85,7 +105,16 @@ def _locate(
     """The view and located points, or why nothing can be located."""
     p = body["ptz"]
     try:
-        v = view_of(session, st.camera, st.calibration, st.dem, p["pan"], p["tilt"], p["zoom"])
+        v = view_of(
+            session,
+            st.camera,
+            st.calibration,
+            st.dem,
+            p["pan"],
+            p["tilt"],
+            p["zoom"],
+            at=body["captured_at"],
+        )
     except (ConflictError, InvalidError) as exc:  # no usable calibration, PTZ out of range
         return None, None, exc.message
     return v, locate(v.site, v.model, uv, v.sigmas), None
@@ -170,6 +199,10 @@ def _item(i: int, det: DetRow) -> dict[str, Any]:
         "uncertainty": det.uncertainty,
         "p_outside": det.p_outside,
         "track_id": det.track_id,
+        "site_track_id": det.site_track_id,
+        "position_source": det.position_source,
+        "single_position": det.single_position,
+        "fusion": det.fusion,
         "alarm_id": det.alarm_id,
     }
 
@@ -190,6 +223,11 @@ def _ground_points(objs: list[dict[str, Any]]) -> np.ndarray:
     )
 
 
+def terrain_sigma(v: View, loc: Located) -> np.ndarray:
+    """The terrain's vertical 1-sigma at each located hit (the DEM's elsewhere)."""
+    return terrain.sigma_at(v.site, loc.east, loc.north, v.sigmas.dem_m)
+
+
 def _classify(
     session: Session,
     st: CameraState,
@@ -198,8 +236,10 @@ def _classify(
     objs: list[dict[str, Any]],
     t: datetime,
     cfg: IngestConfig,
+    sigma_z: np.ndarray | None = None,
 ) -> list[Verdict | None]:
-    """The relation of each located object to the licences and zones near it."""
+    """The relation of each located object to the licences and zones near it (`sigma_z`:
+    each object's vertical 1-sigma, the terrain's when not given)."""
     out: list[Verdict | None] = [None] * len(objs)
     idx = np.flatnonzero([s == "located" for s in loc.status])
     if idx.size == 0:
@@ -218,6 +258,8 @@ def _classify(
         licences,
         zones,
         cfg.mining_classes,
+        height=loc.height[idx],  # the DEM hit's height: its vertical sigma is the DEM's
+        sigma_z=np.full(idx.size, v.sigmas.dem_m) if sigma_z is None else sigma_z[idx],
     )
     for i, r in zip(idx, res, strict=True):
         out[i] = r
@@ -238,15 +280,67 @@ def _wants(objs: list[dict[str, Any]], loc: Located | None) -> list[Want]:
     ]
 
 
-def _apply_rules(session: Session, state: RuleState, dets: list[DetRow], tracks: list[Any]) -> None:
-    """Run the alarm rule on each tracked detection, in batch order."""
+def _mark_fused(dets: list[DetRow], fusion: Fusion, loc: Located | None) -> None:
+    """Each row's site track and position source; a fused row keeps its own terrain hit."""
+    for i, (det, st, f) in enumerate(zip(dets, fusion.site_tracks, fusion.fused, strict=True)):
+        det.site_track_id = st.id if st is not None else None
+        if det.status != DetectionStatus.LOCATED or loc is None:
+            continue
+        det.position_source = FUSED if f is not None else SINGLE
+        if f is not None:
+            det.single_position = {
+                "latitude": _num(loc.lat[i]),
+                "longitude": _num(loc.lon[i]),
+                "height_m": _num(loc.height[i]),
+            }
+            det.fusion = {
+                "camera_ids": f.camera_ids,
+                "detection_ids": f.detection_ids,
+                "intersection_angle_deg": round(f.angle_deg, 3),
+                "sigma_z_m": round(f.sigma_z, 3),
+            }
+
+
+_SEEN = ("last_seen_at", "last_latitude", "last_longitude", "detection_count")
+
+
+def _pin_evidence(session: Session, det: DetRow, window_s: float) -> None:
+    """Keep the frame of a camera that joins an alarm (its evidence, as the opener's is)."""
+    frame = session.get(Frame, det.frame_id) if det.frame_id else None
+    frame = frame or nearest_frame(session, det.camera_id, det.captured_at, window_s)
+    if frame is not None:
+        frame.is_evidence = True
+
+
+def _apply_rules(
+    session: Session, state: RuleState, dets: list[DetRow], tracks: list[Any], fusion: Fusion
+) -> None:
+    """Run the alarm rule on each tracked detection, in batch order, on the lead track of
+    its site track (one alarm per machine, whichever camera sees it)."""
     with session.no_autoflush:
-        for det, track in zip(dets, tracks, strict=True):
-            if track is not None:
-                alarm = apply(state, track, det)
-                det.alarm_id = alarm.id if alarm else None
+        for det, track, lead, st in zip(
+            dets, tracks, fusion.leads, fusion.site_tracks, strict=True
+        ):
+            if track is None or lead is None:
+                continue
+            if lead is not track:
+                seen_by(track, det)
+                # the lead keeps its own camera's last sighting: only its streak is shared
+                own = tuple(getattr(lead, f) for f in _SEEN)
+                alarm = apply(state, lead, det)
+                for f, val in zip(_SEEN, own, strict=True):
+                    setattr(lead, f, val)
+            else:
+                alarm = apply(state, lead, det)
+            det.alarm_id = alarm.id if alarm else None
+            if alarm is not None and st is not None:
+                alarm.site_track_id = st.id
+                if det.camera_id not in (alarm.camera_ids or []):
+                    alarm.camera_ids = sorted({*(alarm.camera_ids or []), det.camera_id})
+                    _pin_evidence(session, det, state.rules.evidence_window_s)
         # the same columns for every track: the flush sends one executemany
-        for tr in {id(t): t for t in tracks if t is not None}.values():
+        every = [*tracks, *fusion.leads]
+        for tr in {id(t): t for t in every if t is not None}.values():
             for f in TRACK_FIELDS:
                 flag_modified(tr, f)
 
@@ -274,19 +368,40 @@ def ingest(
     end_stale(session, t, cfg.rules.episode.episode_timeout_s)
     uv = _ground_points(objs)
     v, loc, why = _locate(session, st, body, uv)
-    verdicts = _classify(session, st, v, loc, objs, t, cfg) if v and loc else [None] * len(objs)
     episodes: dict[int, list[Alarm]] = {}
     site = v.site if v else None
     tracks = resolve_tracks(session, site, cam.id, _wants(objs, loc), t, cfg.gates, episodes)
+    fusion = fuse(session, v, loc, objs, uv, tracks, t, cfg.fusion)
+    for k, eps in episodes.items():  # a merge of site tracks may have ended or moved some
+        episodes[k] = [a for a in eps if a.ended_at is None and a.track_id == k]
+    merged = (
+        {tr.id for tr in fusion.leads if tr is not None} & set(episodes) if fusion.merged else set()
+    )
+    for k in merged:  # a lead that took over open episodes
+        session.flush()
+        episodes[k] = list(
+            session.scalars(select(Alarm).where(Alarm.track_id == k, Alarm.ended_at.is_(None)))
+        )
+    floc = with_fused(loc, fusion.fused) if loc is not None else None  # what the rule judges
+    # the vertical sigma of a terrain hit: that of the layer it lies on (a survey patch's)
+    sz = sigma_z(terrain_sigma(v, loc), fusion.fused) if v and loc is not None else None
+    verdicts = (
+        _classify(session, st, v, floc, objs, t, cfg, sz) if v and floc else [None] * len(objs)
+    )
+    for i, why_not in enumerate(fusion.contradicted):
+        if why_not is not None and verdicts[i] is not None:
+            verdicts[i] = Verdict(Relation.UNCERTAIN.value, reason=why_not)
     dets = [
-        _detection(cam.id, frame_id, t, body["ptz"], o, uv[i], loc, i, why, verdicts[i], tracks[i])
+        _detection(cam.id, frame_id, t, body["ptz"], o, uv[i], floc, i, why, verdicts[i], tracks[i])
         for i, o in enumerate(objs)
     ]
-    state = RuleState(session, tracks, cfg.rules, mine_rules(session, st.mines_gen), episodes)
-    _apply_rules(session, state, dets, tracks)
+    _mark_fused(dets, fusion, loc)
+    state = RuleState(session, fusion.leads, cfg.rules, mine_rules(session, st.mines_gen), episodes)
+    _apply_rules(session, state, dets, tracks, fusion)
     session.flush()  # new alarms and the tracks, before the rows that name them
     insert_rows(session, dets)  # one statement, ids included
     state.announce()
+    record_points(session, fusion, dets)
     out = [_item(i, d) for i, d in enumerate(dets)]
     for item in out:
         if item["status"] == DetectionStatus.LOCATED:

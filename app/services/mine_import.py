@@ -17,6 +17,7 @@ from app.db.models import Mine
 from app.errors import ConflictError, InvalidError
 from app.geo.crs import parse_crs
 from app.geo.errors import GeoError
+from app.services import import_elevations as elev
 from app.services.datums import site_from_request
 from app.services.mines import create_mine, update_mine
 
@@ -96,6 +97,7 @@ def parse_geojson(text: str, crs: str | None) -> list[dict[str, Any]]:
         if not isinstance(f, dict) or not isinstance(f.get("properties") or {}, dict):
             raise InvalidError("a feature must be an object with properties", loc)
         rec = _mine_fields(f.get("properties") or {}, [*loc, "properties"])
+        rec.update(elev.feature_fields(f.get("properties") or {}, [*loc, "properties"]))
         rec.update(licensed_area=f.get("geometry"), crs=crs, _loc=loc)
         records.append(rec)
     return records
@@ -105,8 +107,11 @@ def parse_csv(text: str, crs: str | None, xy_order: str) -> list[dict[str, Any]]
     """Mine records from corner-point rows: mine, [part], ring, point, x/y or easting/northing."""
     if xy_order not in XY_ORDERS:
         raise InvalidError(f"xy_order must be one of {list(XY_ORDERS)}", ["body", "xy_order"])
+    text, pre = elev.split_preamble(text)
     reader = csv.DictReader(io.StringIO(text.lstrip("\ufeff")))
     cols = {c.strip().lower(): c for c in (reader.fieldnames or [])}
+    if "part" not in cols and "区块" in cols:
+        cols["part"] = cols["区块"]  # licence tables number their blocks
     ex, ny = ("easting", "northing") if {"easting", "northing"} <= cols.keys() else ("x", "y")
     if ex == "x" and xy_order == "northing_easting":
         ex, ny = "y", "x"  # surveyors' X is northing
@@ -120,7 +125,7 @@ def parse_csv(text: str, crs: str | None, xy_order: str) -> list[dict[str, Any]]
         mine = row["mine"]
         if not mine:
             raise InvalidError("mine is empty", [*loc, "mine"])
-        g = groups.setdefault(mine, {"props": row, "pts": [], "loc": loc})
+        g = groups.setdefault(mine, {"props": row, "pts": [], "loc": loc, "elev": {}, "vd": None})
         try:
             part, ring, point = int(row.get("part") or 0), int(row["ring"]), int(row["point"])
         except ValueError as exc:
@@ -129,8 +134,12 @@ def parse_csv(text: str, crs: str | None, xy_order: str) -> list[dict[str, Any]]
         if x is None or y is None:
             raise InvalidError("a corner needs both coordinates", loc)
         g["pts"].append((part, ring, point, x, y))
+        elev.note_range(g["elev"], part, elev.row_range(row, loc), loc)
+        elev.note_datum(g, row, loc)
     if not groups:
         raise InvalidError("the CSV has no rows", ["body", "file"])
+    elev.check_preamble(pre, {k: sorted({p[0] for p in g["pts"]}) for k, g in groups.items()})
+    stated = (elev.range_columns(cols), any(c in cols for c in elev.DATUM_COLUMNS))
     records = []
     for name, g in groups.items():
         polys: dict[int, dict[int, list[tuple[int, float, float]]]] = {}
@@ -146,6 +155,7 @@ def parse_csv(text: str, crs: str | None, xy_order: str) -> list[dict[str, Any]]
             else {"type": "MultiPolygon", "coordinates": coords}
         )
         rec = _mine_fields({**g["props"], "name": name}, g["loc"])
+        rec.update(elev.mine_fields(sorted(polys), g["elev"], pre, g["vd"], stated))
         rec.update(
             licensed_area=geom,
             crs=crs or "EPSG:4326",

@@ -14,6 +14,7 @@ from app.db.models import Mine
 from app.db.pagination import paginate
 from app.errors import ConflictError, InvalidError
 from app.rules import licences
+from app.services import mine_elevations
 from app.services.areas import datum_needs_area, read_area, set_area
 
 MINE_FIELDS = (
@@ -52,6 +53,7 @@ def create_mine(
         **{k: data[k] for k in MINE_FIELDS if data.get(k) is not None},
         **area.columns("licensed_area"),
     )
+    mine_elevations.apply(mine, data, loc)
     session.add(mine)
     session.flush()
     audit.record(
@@ -92,6 +94,7 @@ def update_mine(
                 changes[k] = str(data[k])
             setattr(mine, k, data[k])
     _check_dates(mine.valid_from, mine.valid_to, list(loc))
+    changes.update(mine_elevations.apply(mine, data, loc))
     audit.record(session, actor, "mine.update", "mine", mine.id, changes)
     return mine
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
+from datetime import datetime
 from typing import Any
 
 import numpy as np
@@ -15,17 +16,18 @@ from app.db.models import Camera, CameraCalibration, Dem, RestrictedZone
 from app.errors import ConflictError, InvalidError, loc_of
 from app.geo.antimeridian import joined_rings
 from app.geo.camera import CameraModel
+from app.geo.dem import DemGrid
 from app.geo.errors import GeoError
 from app.geo.georef import Sigmas, Site, check_pixels, locate, project
 from app.geo.local import REFRACTION_K, LocalFrame
 from app.geo.overlay import footprint, horizon, polygon_overlay, skyline
 from app.geo.raycast import Terrain
-from app.services import dem_cache
+from app.services import dem_cache, floor_contours, terrain
 from app.services.calibrations import active_calibration, to_models
 from app.services.cameras import get_camera
 
 _lock = threading.Lock()
-_terrains: OrderedDict[str, Terrain] = OrderedDict()
+_terrains: OrderedDict[tuple[Any, ...], Terrain] = OrderedDict()
 _sites: OrderedDict[tuple[Any, ...], Site] = OrderedDict()
 
 
@@ -37,17 +39,19 @@ class View:
     calibration: CameraCalibration
     site: Site
     model: CameraModel
-    sigmas: Sigmas
+    sigmas: Sigmas  # dem_m: the base DEM's; per hit: terrain.sigma_at(site, e, n, dem_m)
+    at: datetime | None = None  # the terrain stack's layers in force at (None: the newest)
 
 
-def _terrain(session: Session, dem: Dem) -> Terrain:
-    """The cast-ready terrain of a DEM, built once per process and content hash."""
+def _terrain(dem: Dem, grid: DemGrid) -> Terrain:
+    """The cast-ready terrain of a window of a DEM, built once per process and window."""
+    key = (dem.sha256, tuple(grid.transform)[:6], grid.shape)
     with _lock:
-        if dem.sha256 in _terrains:
-            return _terrains[dem.sha256]
-    terr = Terrain.from_grid(dem_cache.get_grid(session, dem.id))
+        if key in _terrains:
+            return _terrains[key]
+    terr = Terrain.from_grid(grid)
     with _lock:
-        _terrains[dem.sha256] = terr
+        _terrains[key] = terr
         while len(_terrains) > 8:
             _terrains.popitem(last=False)
     return terr
@@ -62,24 +66,41 @@ def camera_position(cam: Camera, cal: CameraCalibration | None) -> tuple[float, 
 
 
 def site_for(
-    session: Session, cam: Camera, cal: CameraCalibration | None, dem: Dem | None = None
+    session: Session,
+    cam: Camera,
+    cal: CameraCalibration | None,
+    dem: Dem | None = None,
+    at: datetime | None = None,
 ) -> Site:
-    """The PTZ-independent part, cached by everything it depends on."""
+    """The PTZ-independent part, cached by everything it depends on: on the terrain stack's
+    layers in force at `at` (None: the newest), the DEM alone when it has no patch."""
     dem = dem or session.get(Dem, cam.dem_id)
     assert dem is not None
     lat, lon, height = camera_position(cam, cal)
     k = cal.refraction_k if cal is not None else REFRACTION_K
-    key = (cam.id, lat, lon, height, cam.max_range_m, dem.sha256, k)
+    patches = terrain.patches_at(session, dem, at)
+    layers = tuple((p.id, p.sha256) for p in patches)
+    key = (cam.id, lat, lon, height, cam.max_range_m, dem.sha256, k, layers)
     with _lock:
         if key in _sites:
             return _sites[key]
-    grid = dem_cache.get_grid(session, dem.id)
+    stack = terrain.composite(session, dem, patches, lat, lon, cam.max_range_m) if patches else None
+    height_sigma = None
+    if stack is not None:
+        grid, terr, height_sigma = stack
+    else:
+        # only the DEM's window within the camera's reach, decimated from its overviews
+        # when that is over dem_cache.WINDOW_CELLS cells
+        reach = dem_cache.reach_m(cam.max_range_m)
+        grid = dem_cache.get_window(session, dem.id, lat, lon, reach)
+        terr = _terrain(dem, grid)
     site = Site(
-        _terrain(session, dem),
+        terr,
         LocalFrame.build(grid, lat, lon, cam.max_range_m),
         height,
         k,
         max_range_m=cam.max_range_m,
+        height_sigma=height_sigma,
     )
     with _lock:
         _sites[key] = site
@@ -115,9 +136,10 @@ def view_of(
     pan: float,
     tilt: float,
     zoom: float,
+    at: datetime | None = None,
 ) -> View:
-    """`view` of rows already at hand (e.g. a cached camera state); 409 without a
-    calibration."""
+    """`view` of rows already at hand (e.g. a cached camera state), on the terrain in force
+    at `at` (None: the newest); 409 without a calibration."""
     if cal is None:
         raise ConflictError(
             f"camera {cam.id} has no calibration; POST one to "
@@ -131,7 +153,7 @@ def view_of(
     # a camera whose measured pose error exceeds the threshold points no better than that
     pointing = max(cal.calibration_sigma_deg, cam.pose_error_deg or 0.0)
     sig = Sigmas(cal.pixel_sigma_px, pointing, dem.height_sigma_m if dem else 5.0)
-    return View(cam, cal, site_for(session, cam, cal, dem), model, sig)
+    return View(cam, cal, site_for(session, cam, cal, dem, at), model, sig, at)
 
 
 def _num(v: float) -> float | None:
@@ -207,7 +229,8 @@ def footprint_geojson(v: View) -> dict[str, Any]:
 
 
 def overlay_items(session: Session, v: View) -> list[dict[str, Any]]:
-    """Licensed areas of the camera's mines and all restricted zones as pixel polylines."""
+    """Licensed areas of the camera's mines, all restricted zones and the mines' floor
+    contours as pixel polylines."""
     items = []
     for m in v.camera.mines:
         items.append(
@@ -227,6 +250,7 @@ def overlay_items(session: Session, v: View) -> list[dict[str, Any]]:
                 "polylines": polygon_overlay(v.site, v.model, joined_rings(z.area)),
             }
         )
+    items.extend(floor_contours.overlay_items(session, v))  # licence floors (issue 19)
     return items
 
 

@@ -79,9 +79,39 @@ export function drawHorizon(ctx, ov, k = 1) {
   ctx.stroke();
 }
 
+// a licence's floor (issue 19): the terrain's contour at min_elevation_m inside the
+// licence, always dashed (finer where terrain hides it), labelled with its elevation
+function drawFloor(ctx, item, k) {
+  ctx.strokeStyle = overlayColour(item.kind);
+  ctx.lineWidth = 2 * k;
+  let longest = null;
+  for (const line of item.polylines) {
+    if (!longest || line.points.length > longest.points.length) longest = line;
+    for (let i = 0; i + 1 < line.points.length; i++) {
+      ctx.setLineDash(line.visible[i] && line.visible[i + 1] ? [10 * k, 6 * k] : [3 * k, 6 * k]);
+      ctx.beginPath();
+      ctx.moveTo(...line.points[i]);
+      ctx.lineTo(...line.points[i + 1]);
+      ctx.stroke();
+    }
+  }
+  ctx.setLineDash([]);
+  if (!longest) return;
+  const [u, v] = longest.points[Math.floor(longest.points.length / 2)];
+  const text = t("elev.floor_label", { n: `${item.elevation_m > 0 ? "+" : ""}${Math.round(item.elevation_m * 10) / 10}` });
+  ctx.font = `${Math.round(14 * k)}px system-ui`;
+  ctx.fillStyle = colour("label-bg");
+  ctx.fillRect(u + 4 * k, v - 18 * k, ctx.measureText(text).width + 8 * k, 18 * k);
+  ctx.fillStyle = overlayColour(item.kind);
+  ctx.fillText(text, u + 8 * k, v - 4 * k);
+}
+
 export function drawOverlay(ctx, ov, k = 1) {
-  // licensed areas and restricted zones, dashed where terrain hides them
+  // licensed areas and restricted zones, dashed where terrain hides them; licence floors
+  if (ctx.canvas?.dataset) ctx.canvas.dataset.floors = JSON.stringify(ov.items.filter((i) => i.kind === "floor_contour")
+    .map((i) => ({ mine_id: i.mine_id, elevation_m: i.elevation_m, lines: i.polylines.length })));
   for (const item of ov.items) {
+    if (item.kind === "floor_contour") { drawFloor(ctx, item, k); continue; }
     ctx.strokeStyle = overlayColour(item.kind);
     ctx.lineWidth = 3 * k;
     for (const line of item.polylines) {

@@ -17,6 +17,8 @@ import { showReplay, stopReplay } from "./replay.js";
 import { offerUndo, undoButton } from "./undo.js";
 import { label, terms } from "./vocab.js";
 import { healthOf, healthSummary } from "./camhealth.js";
+import { cameraList, showCameraEvidence } from "./cameraevidence.js";
+import { elevationNote, elevationText } from "./elevation.js";
 
 let mini; // the Leaflet map, made once
 const layers = {}; // base (hillshade), shapes (licences, zones), alarm (position, track), step
@@ -60,6 +62,7 @@ export async function showDetail(id, { live = false } = {}) {
   if (live) return;
   showExports(d);
   showEvidence(d);
+  showCameraEvidence(d); // every camera's picture of a machine several cameras saw
   await showMiniMap(d, gen);
   if (gen !== generation) return;
   stopReplay();
@@ -242,12 +245,16 @@ function showFacts(d) {
     a.disposition ? ` \u00b7 ${label(a.disposition)}` : "")];
   if (m) {
     rows.push(fact("mine", m.name), fact("licence", m.licence_no), fact("validity", ...validity(m)));
+    const elev = elevationText(m); // the licence's elevation limits (issue 19)
+    if (elev) rows.push(fact("elevation", el("span", { title: elevationNote(m) || null }, elev)));
   } else {
     rows.push(fact("mine", el("span", { class: "warn" }, t("detail.no_mine"))));
   }
   if (d.zone) rows.push(fact("zone", d.zone.name));
   rows.push(
     fact("camera", d.camera?.name ?? `#${a.camera_id}`),
+    ...(cameraList(d) ? [fact("cameras", cameraList(d))] : []),
+    ...(a.site_track_id != null ? [fact("site_track", t("sitetrack.title", { id: a.site_track_id }))] : []),
     fact("first_seen", when(a.opened_at)),
     fact("last_seen", when(a.last_seen_at)),
     fact("duration", durationText(d.duration_s)),

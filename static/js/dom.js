@@ -41,3 +41,8 @@ export function replaceRow(old, tr) {
   old.replaceWith(tr);
   if (focused && keep) keep.focus();
 }
+
+// text for an API that takes HTML (Leaflet's layer switcher labels): markup shown as text
+export function htmlText(s) {
+  return String(s).replace(/[&<>"']/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" })[c]);
+}

@@ -1,19 +1,22 @@
 // The map: offline DEM hillshade base, optional tiles, mines by state with their names,
 // zones, cameras filled by the age of their newest frame and ringed by their health (green,
 // amber, red: static/js/camhealth.js) with a wedge for their view direction and their live
-// footprint, recent located detections, open alarms (clustered
+// footprint, recent located detections, site tracks (static/js/sitetracks.js), open alarms (clustered
 // where they pile up), a legend and a scale bar. A click on an alarm opens its detail, on a
 // camera (marker or side-panel entry) the camera view.
 import * as L from "/static/vendor/leaflet/leaflet-src.esm.js";
 import { markerClusterGroup } from "/static/vendor/leaflet.markercluster/markercluster.js";
 import { api } from "./api.js";
-import { el, when, whenShort } from "./dom.js";
+import { el, htmlText, when, whenShort } from "./dom.js";
 import { ellipse, wedge } from "./geo.js";
 import { t } from "./i18n.js";
 import { colour, hasRelationColour, relationColour } from "./palette.js";
 import { className, label, terms } from "./vocab.js";
 import { STATES, healthOf, healthSummary, onHealth, reasonsText, startHealth, stateText } from "./camhealth.js";
 import { initDrape } from "./drape.js";
+import { initSiteTracks } from "./sitetracks.js";
+import { elevationNote, elevationText } from "./elevation.js";
+import { volumesButton } from "./volumes.js";
 
 let map;
 let state; // the app's shared state: show(tab), openDetail(id), cameras, mines
@@ -75,18 +78,20 @@ export async function initMap(appState) {
   let offline = null; // the first DEM's hillshade
   for (const d of dems) {
     const [w, s, e, n] = d.bounds_wgs84;
-    base[t("map.hillshade", { name: d.name })] = L.imageOverlay(`/api/v1/dems/${d.id}/hillshade.png`, [[s, w], [n, e]], { pane: "tilePane" }); // a base map: under the draped frames
-    offline ??= base[t("map.hillshade", { name: d.name })];
+    if (d.base_dem_id) continue; // a survey patch of a base DEM: not a base map of its own
+    const shade = htmlText(t("map.hillshade", { name: d.name })); // the switcher takes HTML
+    base[shade] = L.imageOverlay(`/api/v1/dems/${d.id}/hillshade.png`, [[s, w], [n, e]], { pane: "tilePane" }); // a base map: under the draped frames
+    offline ??= base[shade];
   }
   const cfg = await api("/auth/ui-config");
   for (const tl of cfg.tile_layers) {
-    base[tl.name] = L.tileLayer(tl.url, { maxZoom: 19, attribution: tl.attribution });
+    base[htmlText(tl.name)] = L.tileLayer(tl.url, { maxZoom: 19, attribution: tl.attribution });
   }
   // the offline hillshade is the default; tile layers (they need the internet) only on request
   if (offline) offline.addTo(map);
   // mine labels above the shapes but under the markers, so they never hide an alarm
   map.createPane("mine-labels").style.zIndex = 450;
-  for (const k of ["mines", "zones", "footprints", "cameras", "detections", "picked", "edit"]) {
+  for (const k of ["mines", "zones", "footprints", "cameras", "detections", "sitetracks", "picked", "edit"]) {
     layers[k] = L.layerGroup().addTo(map);
   }
   // open alarms of one spot (the flood of one machine's excursions) merge into a counted
@@ -103,7 +108,7 @@ export async function initMap(appState) {
         html: el("div", { "data-count": n, title: t("map.cluster", { n }) }, el("span", {}, n)) });
     },
   }).addTo(map);
-  const switcher = L.control.layers(base, Object.fromEntries(["mines", "zones", "cameras", "footprints", "detections", "alarms"]
+  const switcher = L.control.layers(base, Object.fromEntries(["mines", "zones", "cameras", "footprints", "detections", "sitetracks", "alarms"]
     .map((k) => [t(`map.layer.${k}`), layers[k]]))).addTo(map);
   legend().addTo(map);
   map.on("zoomend", declutter);
@@ -112,6 +117,7 @@ export async function initMap(appState) {
   onHealth(() => { for (const entry of cameraMarks.values()) paintCamera(entry); });
   await refreshMap(state);
   startHealth(); // every 60 s and after each camera check
+  await initSiteTracks(map, layers.sitetracks, state); // machines across cameras (static/js/sitetracks.js)
   const shown = [...layers.mines.getLayers(), ...layers.cameras.getLayers()];
   if (shown.length) map.fitBounds(L.featureGroup(shown).getBounds().pad(0.2));
   initDrape(map, switcher, state); // the cameras' frames on the terrain (static/js/drape.js)
@@ -138,14 +144,16 @@ export async function refreshMap() {
     const g = L.geoJSON(m.licensed_area, {
       style: mineStyle(m, openMines),
       onEachFeature: (_f, shape) => shape.bindTooltip(
-        el("span", { "data-mine": m.id }, el("strong", {}, m.name), " ", el("small", {}, m.licence_no)),
+        el("span", { "data-mine": m.id }, el("strong", {}, m.name), " ", el("small", {}, m.licence_no),
+          ...elevationLine(m)),
         { permanent: true, direction: "center", className: "mine-label", interactive: false, pane: "mine-labels" }),
     });
     g.addTo(layers.mines);
     mineShapes.set(m.id, { layer: g, mine: m });
     const state_ = openMines.has(m.id) ? t("map.open_alarm") : m.licence_valid_today ? "" : t("map.licence_expired");
     list.append(el("li", { "data-mine": m.id, onclick: () => map.fitBounds(g.getBounds().pad(0.3)) },
-      m.name, " ", el("small", {}, m.licence_no), state_ ? el("small", { class: "warn" }, ` ${state_}`) : ""));
+      m.name, " ", el("small", {}, m.licence_no), state_ ? el("small", { class: "warn" }, ` ${state_}`) : "",
+      ...elevationLine(m), ...volumesButton(m, map)));
   }
   for (const z of zones.items) {
     L.geoJSON(z.area, { style: { color: colour("zone"), weight: 2, fillOpacity: 0.15 } })
@@ -157,6 +165,12 @@ export async function refreshMap() {
   for (const a of alarms.items) addAlarmMarker(a);
   declutter();
   await refreshDetections();
+}
+
+// a licence's elevation limits under its name (issue 19), when it has any (a text node)
+function elevationLine(m) {
+  const text = elevationText(m);
+  return text ? [el("br"), el("small", { class: "mine-elev", "data-elevation": m.id, title: elevationNote(m) || null }, text)] : [];
 }
 
 // the camera tab with this camera, as if chosen there

@@ -76,6 +76,8 @@ def test_vocabulary_alarming_kinds_are_relations() -> None:
         "expired_licence",
         "restricted_zone",
         "near_boundary",
+        "below_floor",
+        "above_ceiling",
     } == ALARMING
 
 
