@@ -28,17 +28,9 @@ from app.services.area_index import areas_near, mine_rules
 from app.services.camera_cache import CameraState, camera_state
 from app.services.detections import DetRow, insert_rows
 from app.services.frames import nearest_frame
-from app.services.fusion import (
-    FUSED,
-    SINGLE,
-    Fusion,
-    FusionConfig,
-    fuse,
-    record_points,
-    sigma_z,
-    with_fused,
-)
+from app.services.fusion import Fusion, FusionConfig, fuse, sigma_z, with_fused
 from app.services.ptz import native as native_ptz
+from app.services.site_membership import FUSED, SINGLE, record_points
 from app.services.tracks import Gates, Want, resolve_tracks
 from app.services.views import View, view_of
 
@@ -401,7 +393,7 @@ def ingest(
     session.flush()  # new alarms and the tracks, before the rows that name them
     insert_rows(session, dets)  # one statement, ids included
     state.announce()
-    record_points(session, fusion, dets)
+    record_points(session, fusion.site_tracks, fusion.fused, dets)
     out = [_item(i, d) for i, d in enumerate(dets)]
     for item in out:
         if item["status"] == DetectionStatus.LOCATED:
