@@ -237,3 +237,25 @@ def test_a_camera_that_picks_the_machine_up_again_joins_its_site_track(client: T
     assert da2["alarm_id"] == da["alarm_id"]
     alarms = [x for x in client.get("/api/v1/alarms", headers=ADMIN).json()["items"]]
     assert len(alarms) == 1, alarms
+
+
+def test_two_machines_on_one_line_of_sight_are_not_paired(client: TestClient) -> None:
+    """Machine 2 stands 150 m in front of machine 1 on camera A's line of sight: the ground
+    ellipses (widened along the rays for terrain change) overlap, but the rays of A to 1
+    and of B to 2 pass 20 m apart: two machines, two site tracks, nothing fused."""
+    a = _camera(client)
+    cam_a = client.get(f"/api/v1/cameras/{a}", headers=ADMIN).json()
+    assert (
+        client.post(f"/api/v1/cameras/{a}/calibrations", headers=ADMIN, json=CAL).status_code == 201
+    )
+    b, ptz_b = _second_camera(client, cam_a["dem_id"], cam_a["mine_ids"][0])
+    one = [*TARGET, _project(client, a, PTZ, list(TARGET))["height_m"]]
+    lon2, lat2 = _at(150.0, 0.0)  # towards camera A, east of the target
+    two = [lon2, lat2, _project(client, a, PTZ, [lon2, lat2])["height_m"]]
+    pa, pb = _project(client, a, PTZ, one), _project(client, b, ptz_b, two)
+    t = t0()
+    da = _post(client, a, PTZ, (pa["u"], pa["v"]), "a-1", t)
+    db = _post(client, b, ptz_b, (pb["u"], pb["v"]), "b-1", t + timedelta(seconds=0.5))
+    assert db["position_source"] == "single", db
+    assert db["site_track_id"] != da["site_track_id"]
+    assert _metres(db["latitude"], db["longitude"], (lon2, lat2)) < 30

@@ -35,7 +35,9 @@ class SiteTrackOut(Out):
     camera_ids: list[int] = Field(description="the cameras that have seen it")
     last_latitude: float | None
     last_longitude: float | None
-    last_height_m: float | None = Field(description="ellipsoidal height of the newest position")
+    last_height_m: float | None = Field(
+        description="height of the newest position in the DEMs' vertical datum"
+    )
     last_source: Source | None = Field(
         description="fused: the rays of several cameras intersected; single: one camera's DEM hit"
     )

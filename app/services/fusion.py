@@ -32,6 +32,7 @@ from app.db.detection_models import Detection, SiteTrack, SiteTrackPoint, Track
 from app.errors import ConflictError, InvalidError, NotFoundError
 from app.geo.association import Obs, assign, cost_matrix
 from app.geo.georef import Located, ellipse_of
+from app.geo.raycast import surface_height
 from app.geo.triangulate import (
     Ray,
     enu_cov,
@@ -239,30 +240,25 @@ def _pairs(
     return out
 
 
-def _fuse_one(
-    v: View, uv: np.ndarray, partners: list[Detection], views: _Views, cfg: FusionConfig
-) -> FusedPosition | None:
-    """The intersection of this detection's ray with its partners' rays, if wide enough."""
-    rays = [_ray(v, uv)]
-    used: list[Detection] = []
-    for d in partners:
-        pv = views.of(d)
-        if pv is None:
-            continue
-        rays.append(_ray(pv, np.array([d.ground_u, d.ground_v])))
-        used.append(d)
-    if len(rays) < 2:
-        return None
+def _intersect(
+    v: View, rays: list[Ray], used: list[Detection], cfg: FusionConfig
+) -> tuple[FusedPosition, float] | None:
+    """The rays' intersection and its chi² when it is one machine: wide enough, the rays
+    meeting within their sigmas, and on (or near) the ground."""
     fx = triangulate(rays, cfg.min_angle_deg, v.site.refraction_k)
     if fx is None:
         return None
     sig = np.array([r.sigma_rad for r in rays])
-    if float(np.sum((fx.residuals_rad / sig) ** 2)) > cfg.gate_chi2:
+    chi2 = float(np.sum((fx.residuals_rad / sig) ** 2))
+    if chi2 > cfg.gate_chi2:
         return None  # the rays pass each other: not one machine
     lat, lon, h = to_geodetic(fx.point_ecef)
-    cov = enu_cov(lat, lon, fx.cov_ecef)
     e, n = v.site.frame.lonlat_to_enu(np.array([lon]), np.array([lat]))
-    return FusedPosition(
+    ground = surface_height(v.site.terrain, v.site.frame, float(e[0]), float(n[0]))
+    if np.isfinite(ground) and abs(h - ground) > 3.0 * cfg.terrain_change_m:
+        return None  # the rays cross in the air or deep underground: two machines
+    cov = enu_cov(lat, lon, fx.cov_ecef)
+    pos = FusedPosition(
         float(lon),
         float(lat),
         float(h),
@@ -275,6 +271,34 @@ def _fuse_one(
         sorted({v.camera.id, *(d.camera_id for d in used)}),
         [d.id for d in used],
     )
+    return pos, chi2
+
+
+def _fuse_one(
+    v: View, uv: np.ndarray, partners: list[Detection], views: _Views, cfg: FusionConfig
+) -> tuple[FusedPosition | None, list[Detection]]:
+    """The intersection of this detection's ray with its partners' rays and the partners
+    it holds for (all of them, else the best single one); none when no ray agrees."""
+    mine = _ray(v, uv)
+    rays: list[Ray] = []
+    used: list[Detection] = []
+    for d in partners:
+        pv = views.of(d)
+        if pv is None:
+            continue
+        rays.append(_ray(pv, np.array([d.ground_u, d.ground_v])))
+        used.append(d)
+    if not rays:
+        return None, []
+    whole = _intersect(v, [mine, *rays], used, cfg)
+    if whole is not None or len(rays) == 1:
+        return (whole[0], used) if whole else (None, [])
+    each = [(_intersect(v, [mine, r], [d], cfg), d) for r, d in zip(rays, used, strict=True)]
+    ok = [(res, d) for res, d in each if res is not None]
+    if not ok:
+        return None, []
+    (pos, _), d = min(ok, key=lambda x: x[0][1])
+    return pos, [d]
 
 
 def fuse(
@@ -308,13 +332,17 @@ def fuse(
         if cands:
             mine = {i: tracks[i].site_track_id for i in idx}  # type: ignore[union-attr]
             partners = _pairs(v, loc, idx, classes, t, cands, views, cfg, mine, their)
-    merges: list[int] = []
-    sts = site_tracks(session, tracks, partners, their, t, max(cfg.max_skew_s, 5.0), merges)
+    # only pairs whose rays meet are one machine: they alone join site tracks
     fused: list[FusedPosition | None] = [None] * len(objs)
     if partners and v is not None:
-        for i, ps in partners.items():
-            if ps:
-                fused[i] = _fuse_one(v, uv[i], ps, views, cfg)
+        for i, ps in list(partners.items()):
+            fused[i], partners[i] = _fuse_one(v, uv[i], ps, views, cfg)
+    held = {i: list(ps) for i, ps in partners.items()}
+    merges: list[int] = []
+    sts = site_tracks(session, tracks, partners, their, t, max(cfg.max_skew_s, 5.0), merges)
+    for i, ps in held.items():  # a pairing refused there (a conflict) is not fused either
+        if fused[i] is not None and len(partners.get(i, [])) != len(ps):
+            fused[i] = None
     contradicted = _contradicted(session, v, loc, uv, idx, sts, fused, t, cfg)
     return Fusion(sts, fused, leads(session, tracks, sts), contradicted, bool(merges))
 
