@@ -43,8 +43,15 @@ def warm_caster() -> None:
     project(site, cam, loc.lon, loc.lat, loc.height)
 
 
-def start_warmup() -> threading.Thread:
-    """`warm_caster` in a daemon thread (a failure is logged, never raised)."""
+_started = threading.Event()
+
+
+def start_warmup() -> threading.Thread | None:
+    """`warm_caster` in a daemon thread, once per process (a failure is logged, never
+    raised); None when it was started before."""
+    if _started.is_set():
+        return None
+    _started.set()
 
     def run() -> None:
         try:
