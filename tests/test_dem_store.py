@@ -24,7 +24,7 @@ from app.geo.camera import CameraModel, Intrinsics, Mount
 from app.geo.dem import prepare_dem
 from app.geo.georef import locate
 from app.services import dem_cache, dem_files
-from tests.conftest import ADMIN, DEMS
+from tests.conftest import ADMIN, DEMS, upload_dem
 from tests.geo.helpers import site_for
 
 X0, Y0, CELL = 400_000.0, 5_200_000.0, 10.0
@@ -330,3 +330,17 @@ def test_blob_file_cache_is_private_and_goes_with_the_dem(
     assert client.delete(f"/api/v1/dems/{body['id']}", headers=ADMIN).status_code == 204
     dem_cache.forget(body["id"])  # as the server process did (here the same process)
     assert not path.exists() and not path.with_suffix(".json").exists()
+
+
+def test_a_camera_where_the_dem_crs_cannot_reach_is_a_422(client: TestClient) -> None:
+    """A camera at 0°, 0° on the Swiss LV03 DEM: the point has no finite LV03 coordinates
+    (the fuzzer found a 500 here); the answer names the position instead."""
+    dem = upload_dem(client, "aletsch_aster_25m_epsg21781.tif", nodata=0)
+    body = {"name": "far", "latitude": 0.0, "longitude": 0.0, "height_m": 0.0}
+    r = client.post(
+        "/api/v1/cameras",
+        headers=ADMIN,
+        json={**body, "image_width": 16, "image_height": 16, "dem_id": dem["id"]},
+    )
+    assert r.status_code == 422, r.text
+    assert r.json()["detail"][0]["loc"][-1] == "latitude", r.text

@@ -189,6 +189,8 @@ def plan_window(
     more, clipped to the grid (0 x 0 when the square misses it), on the finest level whose
     window has at most `max_cells` cells."""
     t, width, height = src.transform, src.width, src.height
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(radius)):
+        return WindowSpec(-1, 0, 0, 0, 0)  # a point the DEM's CRS cannot hold: no cells
     factors = [1, *src.overviews(1)]
     spec = None
     for level, f in enumerate(factors):
