@@ -68,10 +68,20 @@ def option_for(
     cal = active_calibration(session, cam.id)
     if cal is None:
         return no("no_calibration", f"{cam.name} has no calibration")
-    site = site_for(session, cam, cal, session.get(Dem, cam.dem_id))
+    dem = session.get(Dem, cam.dem_id)
+    site = site_for(session, cam, cal, dem)
     h = None if height is None else np.array([height])
     enu, hs = ground_enu(site, np.array([lon]), np.array([lat]), h)
     if not np.isfinite(hs[0]):
+        # the terrain is held only within the camera's range: beyond it, say so first
+        e, n = site.frame.lonlat_to_enu(np.array([lon]), np.array([lat]))
+        far = float(np.hypot(e[0], n[0]))
+        w, so, ea, no_ = dem.bounds_wgs84 if dem is not None else (0.0, 0.0, 0.0, 0.0)
+        if far > cam.max_range_m and w <= lon <= ea and so <= lat <= no_:
+            return no(
+                "out_of_range",
+                f"{_fmt_km(far)} from {cam.name}, beyond its range of {_fmt_km(cam.max_range_m)}",
+            )
         return no("outside_dem", f"the point is outside {cam.name}'s DEM")
     p = enu[0]
     rng = float(np.linalg.norm(p))
