@@ -179,13 +179,14 @@ def cmd_worker(args: argparse.Namespace) -> int:
     import threading
 
     from app.db.engine import make_engine, make_session_factory
-    from app.services import outbox
+    from app.services import channels, outbox
     from app.services.delivery import from_settings
 
     settings = get_settings()
     cmd_migrate(args)
     outbox.configure(settings.public_url or f"http://{settings.host}:{settings.port}")
     factory = make_session_factory(make_engine(settings.resolved_database_url()))
+    channels.install(factory, settings)
     stop = threading.Event()
 
     def _stop(*_: object) -> None:
@@ -201,7 +202,9 @@ def cmd_worker(args: argparse.Namespace) -> int:
         from app.services.checker import start_checker
 
         checker = start_checker(factory, settings)
+    channel_workers = channels.start(factory, settings, name)
     from_settings(factory, settings, name).run(stop, settings.webhook_poll_s)
+    channels.stop(channel_workers)
     if checker:
         checker[1].set()
         checker[0].join(timeout=20)

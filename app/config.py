@@ -208,6 +208,16 @@ class Settings(BaseSettings):
     )
     camera_offline_s: float = Field(default=600.0, gt=0, description="silent: camera.offline")
 
+    # GIS, feeds and notification channels (issue 20)
+    query_keys: bool = Field(
+        default=False,
+        description="accept a read-only API key as ?key= on the OGC API and CAP feed, for "
+        "clients that cannot send headers (the key then sits in URLs and logs)",
+    )
+    ogc_detection_days: int = Field(
+        default=7, ge=1, le=366, description="the OGC detections collection holds this many days"
+    )
+
     # camera checks: image health and pose error from the picture (issue 17)
     run_checks: bool = Field(default=True, description="check cameras inside serve and worker")
     check_every_s: float = Field(

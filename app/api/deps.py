@@ -108,7 +108,22 @@ def require(scope: str) -> Callable[..., Principal]:
     return check
 
 
+def feed_reader(request: Request, db: DB) -> Principal:
+    """A reader by header or cookie, or by a read-only key in `?key=` when
+    PITWATCH_QUERY_KEYS is on (for GIS and feed clients that cannot send headers)."""
+    key = request.query_params.get("key")
+    if key is None or request.headers.get("authorization") or request.cookies.get(SESSION_COOKIE):
+        return check_scope(authenticate(request, db), "read")
+    if not get_settings(request).query_keys:
+        raise AuthError("API keys in the query are off (PITWATCH_QUERY_KEYS); send a header")
+    principal = principal_from_key(db, key.strip(), None)
+    if principal.scopes != frozenset({"read"}):
+        raise ForbiddenError("only a key whose sole scope is 'read' may be sent in the query")
+    return principal
+
+
 Reader = Annotated[Principal, Depends(require("read"))]
+FeedReader = Annotated[Principal, Depends(feed_reader)]
 Admin = Annotated[Principal, Depends(require("admin"))]
 Operator = Annotated[Principal, Depends(require("operate"))]
 Ingestor = Annotated[Principal, Depends(require("ingest"))]

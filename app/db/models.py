@@ -19,6 +19,7 @@ from sqlalchemy import (
     Table,
     Text,
     UniqueConstraint,
+    text,
 )
 from sqlalchemy.orm import Mapped, mapped_column, relationship
 
@@ -36,6 +37,15 @@ class User(Base):
     password_hash: Mapped[str] = mapped_column(String(255))
     is_active: Mapped[bool] = mapped_column(default=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    # e-mail notifications (issue 20): off, immediate (each new incident) or digest
+    email: Mapped[str | None] = mapped_column(String(254))
+    notify_mode: Mapped[str] = mapped_column(
+        String(16), default="off", server_default=text("'off'")
+    )
+    digest_minutes: Mapped[int] = mapped_column(Integer, default=60, server_default=text("60"))
+    digest_sent_at: Mapped[datetime | None] = mapped_column(UTCDateTime())
+    # the capability in each mail's unsubscribe link: it can only turn this user's mail off
+    unsubscribe_token: Mapped[str | None] = mapped_column(String(64), unique=True)
 
 
 class UserSession(Base):

@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import JSON, Float, ForeignKey, Index, Integer, String, Text
+from sqlalchemy import JSON, Float, ForeignKey, Index, Integer, String, Text, text
 from sqlalchemy.orm import Mapped, mapped_column
 
 from app.db.base import Base, UTCDateTime, utcnow
@@ -33,16 +33,27 @@ class WebhookEndpoint(Base):
 
 
 class OutboxMessage(Base):
-    """One message to one endpoint; written in the transaction of the change behind it."""
+    """One message to one receiver (a webhook endpoint, an MQTT topic, a user's mailbox);
+    written in the transaction of the change behind it."""
 
     __tablename__ = "webhook_outbox"
-    __table_args__ = (Index("ix_webhook_outbox_due", "status", "next_attempt_at"),)
+    __table_args__ = (
+        Index("ix_webhook_outbox_due", "status", "next_attempt_at"),
+        Index("ix_webhook_outbox_channel_due", "channel", "status", "next_attempt_at"),
+    )
 
     id: Mapped[int] = mapped_column(primary_key=True)
     msg_id: Mapped[str] = mapped_column(String(40), unique=True)  # webhook-id, stable
-    endpoint_id: Mapped[int] = mapped_column(
+    # webhook (endpoint_id set), mqtt (target: topic), email (target: user id)
+    channel: Mapped[str] = mapped_column(
+        String(16), default="webhook", server_default=text("'webhook'")
+    )
+    endpoint_id: Mapped[int | None] = mapped_column(
         ForeignKey("webhook_endpoints.id", ondelete="CASCADE"), index=True
     )
+    target: Mapped[str | None] = mapped_column(String(300))
+    # messages of one key (e.g. "incident:12") go out one at a time, in id order
+    order_key: Mapped[str | None] = mapped_column(String(80))
     event_type: Mapped[str] = mapped_column(String(40))
     payload: Mapped[dict[str, Any]] = mapped_column(JSON)
     status: Mapped[str] = mapped_column(String(16), default="pending")  # delivered, failed, dead

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import uuid
+from collections.abc import Callable
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
@@ -26,6 +27,10 @@ def configure(public_url: str) -> None:
 
 _WAKE_KEY = "pitwatch_outbox_wake"
 _EPS_KEY = "pitwatch_outbox_endpoints"
+# session.info key (set on the app's session factory): the channels besides webhooks that
+# get every event, each a callable (session, event_type, body, mine_id) that adds messages
+FANOUT_KEY = "pitwatch_fanout"
+Fanout = Callable[[Session, str, dict[str, Any], int | None], None]
 
 
 def _matches(ep: WebhookEndpoint, event_type: str, mine_id: int | None) -> bool:
@@ -55,7 +60,7 @@ def enqueue(
     out = []
     for ep in eps:
         msg_id = f"msg_{uuid.uuid4().hex}"
-        body = {"type": event_type, "timestamp": now.isoformat(), "data": data}
+        body = body_of(event_type, data, now)
         m = OutboxMessage(
             msg_id=msg_id,
             endpoint_id=ep.id,
@@ -67,9 +72,44 @@ def enqueue(
         )
         session.add(m)
         out.append(m)
+    if only is None:
+        for fan in session.info.get(FANOUT_KEY, ()):
+            fan(session, event_type, body_of(event_type, data, now), mine_id)
     if out:
         session.info[_WAKE_KEY] = True
     return out
+
+
+def body_of(event_type: str, data: dict[str, Any], now: datetime) -> dict[str, Any]:
+    """The message body every channel carries: type, timestamp, data."""
+    return {"type": event_type, "timestamp": now.isoformat(), "data": data}
+
+
+def channel_message(
+    session: Session,
+    channel: str,
+    target: str,
+    event_type: str,
+    payload: dict[str, Any],
+    order_key: str | None = None,
+) -> OutboxMessage:
+    """One message of a channel other than webhooks (mqtt: target is the topic; email: the
+    user id), in the caller's unit of work; messages of one `order_key` leave in id order."""
+    m = OutboxMessage(
+        msg_id=f"msg_{uuid.uuid4().hex}",
+        channel=channel,
+        endpoint_id=None,
+        target=target[:300],
+        order_key=order_key,
+        event_type=event_type[:40],
+        payload=payload,
+        status="pending",
+        attempts=0,
+        next_attempt_at=datetime.now(UTC),
+    )
+    session.add(m)
+    session.info[_WAKE_KEY] = True
+    return m
 
 
 def payload_now(session: Session, a: Alarm) -> dict[str, Any]:
@@ -177,6 +217,20 @@ def wake_after_commit(session: Session) -> None:
 
 
 WAKE = threading.Event()  # set when a commit of this process enqueued messages
+_WAKERS: list[threading.Event] = []  # the channel workers' own (see wake_event)
+
+
+def wake_event() -> threading.Event:
+    """A wake-up of a channel worker of its own, set with WAKE after each enqueuing commit."""
+    ev = threading.Event()
+    _WAKERS.append(ev)
+    return ev
+
+
+def drop_wake_event(ev: threading.Event) -> None:
+    """Forget a stopped worker's wake-up."""
+    if ev in _WAKERS:
+        _WAKERS.remove(ev)
 
 
 @event.listens_for(Session, "after_commit")
@@ -185,6 +239,8 @@ def _wake(session: Session) -> None:
     session.info.pop(_EPS_KEY, None)
     if session.info.pop(_WAKE_KEY, False):
         WAKE.set()
+        for ev in list(_WAKERS):
+            ev.set()
 
 
 @event.listens_for(Session, "after_rollback")
