@@ -40,26 +40,9 @@ NZ = ROOT.parent / "shared" / "data" / "dem" / "nz_elev_1000m_nztm.tif"
 KEY = "bench-admin-key-0123456789abcdef"
 AUTH = {"Authorization": f"Bearer {KEY}"}
 X0, Y0, CELL = 400_000.0, 5_200_000.0, 10.0
-CAL = {
-    "intrinsics": {
-        "model": "linear_zoom",
-        "fx1": 1800.0,
-        "fy1": 1800.0,
-        "cx": 959.5,
-        "cy": 539.5,
-        "dist": [0, 0, 0, 0, 0],
-    },
-    "mount": {
-        "azimuth_offset_deg": 0.0,
-        "pan_sign": 1,
-        "tilt_offset_deg": 0.0,
-        "tilt_sign": 1,
-        "roll_deg": 0.0,
-        "mount_tilt_deg": 0.0,
-        "mount_tilt_azimuth_deg": 0.0,
-    },
-    "refraction_k": 0.13,
-}
+sys.path.insert(0, str(ROOT))
+from tests.test_spatial_api import CAL  # noqa: E402  (the tests' camera model)
+
 LOCATE = {"ptz": {"pan": 90.0, "tilt": -10.0, "zoom": 1.0}, "points": [[960, 900], [300, 800]]}
 
 

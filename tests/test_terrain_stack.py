@@ -11,7 +11,6 @@ import pytest
 from affine import Affine
 from fastapi.testclient import TestClient
 from pyproj import Transformer
-from rasterio.io import MemoryFile
 
 from app.db.models import Camera, Dem
 from app.geo.georef import locate
@@ -19,35 +18,20 @@ from app.services.calibrations import active_calibration
 from app.services.views import overlay_items, view_of
 from tests import test_floor_alarms as floor
 from tests.conftest import ADMIN, upload_dem
+from tests.geotiff import float_tif
 from tests.ingest_helpers import SPOTS, Site, batch, box, make_site, t0
 from tests.test_spatial_api import PTZ
 
 DROP_M = 30.0  # the bench is dug 30 m under the old surface at the spot
 
 
-def _tif(heights: np.ndarray, t: Affine, crs: str, nodata: float | None = None) -> bytes:
-    """A float32 GeoTIFF."""
-    rows, cols = heights.shape
-    with MemoryFile() as mem:
-        with mem.open(
-            driver="GTiff",
-            width=cols,
-            height=rows,
-            count=1,
-            dtype="float32",
-            crs=crs,
-            transform=t,
-            nodata=nodata,
-        ) as dst:
-            dst.write(heights.astype(np.float32), 1)
-        return bytes(mem.read())
-
-
 def _bench(lon: float, lat: float, height: float, half: float = 800.0) -> bytes:
     """A flat drone survey at `height` around a point, in CH1903+ / LV95 (10 m cells)."""
     x, y = Transformer.from_crs("EPSG:4326", "EPSG:2056", always_xy=True).transform(lon, lat)
     n = int(2 * half / 10.0)
-    return _tif(np.full((n, n), height), Affine(10.0, 0, x - half, 0, -10.0, y + half), "EPSG:2056")
+    return float_tif(
+        np.full((n, n), height), Affine(10.0, 0, x - half, 0, -10.0, y + half), "EPSG:2056"
+    )
 
 
 def _post_survey(
@@ -208,7 +192,7 @@ def test_a_camera_cannot_be_put_on_a_survey_patch(client: TestClient) -> None:
 def _dug(e0: float, e1: float, n0: float, n1: float, height: float) -> bytes:
     """A flat survey at `height` over an east/north box in UTM 32N (5 m cells)."""
     t = Affine(5.0, 0, e0, 0, -5.0, n1)
-    return _tif(np.full((int((n1 - n0) / 5), int((e1 - e0) / 5)), height), t, "EPSG:32632")
+    return float_tif(np.full((int((n1 - n0) / 5), int((e1 - e0) / 5)), height), t, "EPSG:32632")
 
 
 def test_a_hit_on_a_survey_patch_has_the_patch_s_vertical_sigma(

@@ -13,7 +13,7 @@ from pydantic import Field
 
 from app.api.deps import DB, Admin, Reader, get_settings
 from app.api.params import DatumTransformationOut, Id, Paging, datum_form
-from app.api.schemas import ListOf, Out
+from app.api.schemas import DemFacts, ListOf
 from app.config import Settings
 from app.errors import InvalidError
 from app.services import dems as dem_service
@@ -21,7 +21,7 @@ from app.services import dems as dem_service
 router = APIRouter(prefix="/dems", tags=["dems"])
 
 
-class DemOut(Out):
+class DemOut(DemFacts):
     """What PitWatch knows of a stored DEM."""
 
     id: int
@@ -30,15 +30,6 @@ class DemOut(Out):
     crs: str
     crs_wkt: str
     epsg: int | None
-    resampled: bool
-    width: int
-    height: int
-    resolution_m: list[float]
-    bounds_wgs84: list[float]
-    min_height_m: float
-    max_height_m: float
-    nodata_fraction: float
-    height_sigma_m: float
     datum_transformation: DatumTransformationOut | None = Field(
         description="the transformation between the DEM's CRS and WGS84, and its accuracy"
     )

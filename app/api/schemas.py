@@ -33,6 +33,20 @@ class Out(BaseModel):
     model_config = ConfigDict(from_attributes=True)
 
 
+class DemFacts(Out):
+    """What every stored DEM answer says of its grid: size, cells, heights, sigma."""
+
+    resampled: bool
+    width: int
+    height: int
+    resolution_m: list[float]
+    bounds_wgs84: list[float]
+    min_height_m: float
+    max_height_m: float
+    nodata_fraction: float
+    height_sigma_m: float
+
+
 class ListOf(BaseModel, Generic[T]):
     """One page of a list."""
 

@@ -11,7 +11,7 @@ from pydantic import Field
 
 from app.api.deps import DB, Admin, Reader, get_settings
 from app.api.params import Id, Instant, datum_form
-from app.api.schemas import Out
+from app.api.schemas import DemFacts, Out
 from app.config import Settings
 from app.errors import InvalidError
 from app.services import terrain as terrain_service
@@ -21,7 +21,7 @@ from app.services.dems import get_dem
 router = APIRouter(tags=["terrain"])
 
 
-class SurveyOut(Out):
+class SurveyOut(DemFacts):
     """A survey patch (a DEM row with its base and survey time)."""
 
     id: int
@@ -31,15 +31,6 @@ class SurveyOut(Out):
     source_filename: str | None
     crs: str
     epsg: int | None
-    resampled: bool
-    width: int
-    height: int
-    resolution_m: list[float]
-    bounds_wgs84: list[float]
-    min_height_m: float
-    max_height_m: float
-    nodata_fraction: float
-    height_sigma_m: float
     sha256: str
     created_at: datetime
 

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from affine import Affine
 from pyproj import CRS, Transformer
-from rasterio.io import MemoryFile
 
 from app.geo.dem import DemGrid, prepare_dem
 from app.geo.terrain_stack import blend_weight, compose, compose_with_sigma, plan
+from tests.geotiff import float_tif
 
 NODATA = -9999.0
 BLEND = 3
@@ -18,20 +18,7 @@ BLEND = 3
 
 def _tif(heights: np.ndarray, t: Affine, crs: str) -> bytes:
     """A float32 GeoTIFF with a nodata value."""
-    rows, cols = heights.shape
-    with MemoryFile() as mem:
-        with mem.open(
-            driver="GTiff",
-            width=cols,
-            height=rows,
-            count=1,
-            dtype="float32",
-            crs=crs,
-            transform=t,
-            nodata=NODATA,
-        ) as dst:
-            dst.write(heights.astype(np.float32), 1)
-        return bytes(mem.read())
+    return float_tif(heights, t, crs, NODATA)
 
 
 def _bilinear(a: np.ndarray, col: np.ndarray, row: np.ndarray) -> np.ndarray:
