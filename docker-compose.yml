@@ -27,6 +27,12 @@ services:
       PITWATCH_COOKIE_SECURE: ${PITWATCH_COOKIE_SECURE:-false}
       PITWATCH_DATA_DIR: /data
       PITWATCH_PUBLIC_URL: ${PITWATCH_PUBLIC_URL:-http://localhost:8000}
+      # e-mail: set the same PITWATCH_SMTP_* in api AND worker (a process without them
+      # queues no mail for the incidents it records)
+      # PITWATCH_SMTP_HOST: mail.example.org
+      # PITWATCH_SMTP_USERNAME: pitwatch
+      # PITWATCH_SMTP_PASSWORD: ${PITWATCH_SMTP_PASSWORD:-}
+      # PITWATCH_SMTP_FROM: PitWatch <pitwatch@example.org>
     # several API processes share the one PostgreSQL
     command: ["pitwatch", "serve", "--workers", "${PITWATCH_API_WORKERS:-2}"]
     volumes:
@@ -45,6 +51,12 @@ services:
     environment:
       PITWATCH_DATABASE_URL: postgresql+psycopg://pitwatch:${POSTGRES_PASSWORD}@db:5432/pitwatch
       PITWATCH_PUBLIC_URL: ${PITWATCH_PUBLIC_URL:-http://localhost:8000}
+      # e-mail: set the same PITWATCH_SMTP_* in api AND worker (a process without them
+      # queues no mail for the incidents it records)
+      # PITWATCH_SMTP_HOST: mail.example.org
+      # PITWATCH_SMTP_USERNAME: pitwatch
+      # PITWATCH_SMTP_PASSWORD: ${PITWATCH_SMTP_PASSWORD:-}
+      # PITWATCH_SMTP_FROM: PitWatch <pitwatch@example.org>
     command: ["pitwatch", "worker"]
     restart: unless-stopped
 

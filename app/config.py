@@ -3,18 +3,22 @@
 from __future__ import annotations
 
 import ipaddress
+import re
 from functools import lru_cache
 from pathlib import Path
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
-from pydantic import Field, field_validator
+from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
 class Settings(BaseSettings):
     """Process-wide configuration; every field maps to `PITWATCH_<NAME>`."""
 
-    model_config = SettingsConfigDict(env_prefix="PITWATCH_", extra="ignore")
+    # errors never echo what was given: a URL may carry a password
+    model_config = SettingsConfigDict(
+        env_prefix="PITWATCH_", extra="ignore", hide_input_in_errors=True
+    )
 
     data_dir: Path = Field(
         default=Path("./pitwatch-data"), description="where the SQLite file lives"
@@ -217,6 +221,83 @@ class Settings(BaseSettings):
     ogc_detection_days: int = Field(
         default=7, ge=1, le=366, description="the OGC detections collection holds this many days"
     )
+    mqtt_url: SecretStr | None = Field(
+        default=None,
+        description="MQTT broker, mqtt://[user:password@]host[:1883] or mqtts://host[:8883]; "
+        "unset: no MQTT",
+    )
+    mqtt_username: str | None = Field(default=None, description="MQTT login (else the URL's)")
+    mqtt_password: SecretStr | None = Field(default=None, description="MQTT password")
+    mqtt_ca_file: Path | None = Field(
+        default=None, description="CA bundle (PEM) for mqtts://; unset: the system's"
+    )
+    mqtt_topic_prefix: str = Field(default="pitwatch", description="first level of every topic")
+    mqtt_client_id: str | None = Field(
+        default=None, description="MQTT client id (the process id is always appended)"
+    )
+    mqtt_discovery: bool = Field(default=True, description="publish Home Assistant discovery")
+    mqtt_discovery_prefix: str = Field(default="homeassistant", description="HA discovery prefix")
+    mqtt_resolved_retain_s: float = Field(
+        default=86400.0, ge=0, description="a resolved incident's retained topic is cleared after"
+    )
+    mqtt_tracker_every_s: float = Field(
+        default=5.0, gt=0, description="machine positions go to Home Assistant at most this often"
+    )
+    mqtt_tracker_active_s: float = Field(
+        default=600.0, gt=0, description="a machine unseen this long leaves Home Assistant"
+    )
+
+    @field_validator("mqtt_url")
+    @classmethod
+    def _mqtt_url_parses(cls, v: SecretStr | None) -> SecretStr | None:
+        """mqtt:// or mqtts:// with a host and a valid port (empty: none)."""
+        if v is None or not v.get_secret_value().strip():
+            return None
+        mqtt_parts(v.get_secret_value())
+        return v
+
+    @field_validator("mqtt_topic_prefix")
+    @classmethod
+    def _topic_prefix(cls, v: str) -> str:
+        """One topic level of letters, digits, _ and - (Home Assistant node ids need it)."""
+        v = v.strip()
+        if not re.fullmatch(r"[A-Za-z0-9_-]{1,64}", v):
+            raise ValueError(
+                f"PITWATCH_MQTT_TOPIC_PREFIX must be 1-64 of A-Z a-z 0-9 _ - (e.g. pitwatch), "
+                f"not {v!r}; two sites on one broker need different prefixes"
+            )
+        return v
+
+    @field_validator("mqtt_discovery_prefix")
+    @classmethod
+    def _topic_level(cls, v: str) -> str:
+        """A topic prefix without wildcards or empty levels."""
+        v = v.strip().strip("/")
+        if not v or any(c in v for c in "+#\0") or "//" in v:
+            raise ValueError(f"not a usable MQTT topic prefix: {v!r} (e.g. pitwatch)")
+        return v
+
+    smtp_host: str | None = Field(
+        default=None,
+        description="SMTP server for e-mail notifications; unset: no e-mail. Set it (and the "
+        "other PITWATCH_SMTP_* settings) in every process, serve and worker alike: a process "
+        "without it queues no mail for the incidents it records",
+    )
+    smtp_port: int = Field(default=587, ge=1, le=65535, description="SMTP port (submission)")
+    smtp_username: str | None = Field(default=None, description="SMTP login; unset: no AUTH")
+    smtp_password: SecretStr | None = Field(default=None, description="SMTP password")
+    smtp_starttls: bool = Field(default=True, description="upgrade with STARTTLS (required)")
+    smtp_tls: bool = Field(default=False, description="implicit TLS from the start (port 465)")
+    smtp_from: str = Field(
+        default="PitWatch <pitwatch@localhost>", description="From: of notification mails"
+    )
+    smtp_allow_insecure_auth: bool = Field(
+        default=False, description="allow the SMTP login without STARTTLS or TLS (clear text)"
+    )
+    smtp_timeout_s: float = Field(default=30.0, gt=0, le=600, description="SMTP socket timeout")
+    smtp_ca_file: Path | None = Field(
+        default=None, description="CA bundle to trust for the SMTP server (else the system's)"
+    )
 
     # camera checks: image health and pose error from the picture (issue 17)
     run_checks: bool = Field(default=True, description="check cameras inside serve and worker")
@@ -301,3 +382,31 @@ class Settings(BaseSettings):
 def get_settings() -> Settings:
     """The settings of this process, read once from the environment."""
     return Settings()
+
+
+def mqtt_parts(url: str) -> tuple[bool, str, int, str | None, str | None]:
+    """(tls, host, port, user, password) of an mqtt:// or mqtts:// URL; ValueError naming
+    what is wrong (never the password)."""
+    from urllib.parse import unquote, urlsplit
+
+    try:
+        u = urlsplit(url.strip())
+        port = u.port
+    except ValueError as exc:
+        raise ValueError("PITWATCH_MQTT_URL: the port is not a number from 1 to 65535") from exc
+    if u.scheme not in ("mqtt", "mqtts"):
+        raise ValueError(
+            f"PITWATCH_MQTT_URL must start with mqtt:// or mqtts://, not {u.scheme or '(none)'}://"
+        )
+    if not u.hostname:
+        raise ValueError("PITWATCH_MQTT_URL has no host (e.g. mqtt://broker.local:1883)")
+    if u.path not in ("", "/") or u.query or u.fragment:
+        raise ValueError(
+            "PITWATCH_MQTT_URL takes no path or query: mqtt://host:port only (a password "
+            "with # ? / or @ must be percent-encoded, e.g. # as %23, or set "
+            "PITWATCH_MQTT_PASSWORD instead)"
+        )
+    tls = u.scheme == "mqtts"
+    user = unquote(u.username) if u.username else None
+    pw = unquote(u.password) if u.password is not None else None
+    return tls, u.hostname, port or (8883 if tls else 1883), user, pw

@@ -21,6 +21,7 @@ from app.api import (
     calibrations,
     camera_health,
     cameras,
+    cap,
     commands,
     datums,
     dems,
@@ -32,6 +33,9 @@ from app.api import (
     incidents,
     live,
     mines,
+    mqtt,
+    notifications,
+    ogc,
     ortho,
     surveys,
     tracks,
@@ -45,7 +49,7 @@ from app.api.limits import BodyLimitMiddleware
 from app.config import Settings, get_settings
 from app.db.engine import make_engine, make_session_factory
 from app.db.ready import DatabaseProbe
-from app.services import dem_files, events, outbox
+from app.services import channels, dem_files, events, log_redact, outbox
 from app.services.checker import start_checker
 from app.services.delivery import start_worker
 from app.services.warmup import start_warmup
@@ -67,8 +71,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             listener.start()
             listener.ready.wait(5)
         worker = None
+        channel_workers: list = []
         if settings.run_worker:
             worker = start_worker(app.state.session_factory, settings, f"serve-{os.getpid()}")
+            channel_workers = channels.start(
+                app.state.session_factory, settings, f"serve-{os.getpid()}"
+            )
         checker = None
         if settings.run_checks:
             checker = start_checker(app.state.session_factory, settings)
@@ -76,6 +84,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if checker:
             checker[1].set()
             checker[0].join(timeout=20)
+        channels.stop(channel_workers)
         if worker:
             worker[1].set()
             outbox.WAKE.set()
@@ -99,6 +108,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     dem_files.configure(settings.data_dir)
     app.state.engine = engine
     app.state.session_factory = make_session_factory(engine)
+    channels.install(app.state.session_factory, settings)
     errors.install(app)
     app.add_middleware(BodyLimitMiddleware, settings=settings)
 
@@ -122,10 +132,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         detections,
         alarms,
         incidents,
+        cap,
         tracks,
         events_api,
         live,
         webhooks,
+        notifications,
+        mqtt,
         vocabulary,
         volumes,
         health,
@@ -133,6 +146,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         api.include_router(module.router)
     app.state.db_probe = DatabaseProbe(settings.resolved_database_url(), timeout_s=3.0)
     app.include_router(api)
+    app.include_router(ogc.router)  # OGC API - Features at the root: /ogc (issue 20)
+    app.include_router(cap.root_router)  # GET /alerts.cap, the CAP feed's root alias
+    log_redact.install()  # ?key= values stay out of the access log
     if STATIC_DIR.is_dir():
         app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
 

@@ -63,12 +63,14 @@ def server_env(db_url: str, tmp_path: Path, **extra: str) -> dict[str, str]:
 
 
 @contextlib.contextmanager
-def running_server(env: dict[str, str], workers: int = 1, port: int | None = None) -> Iterator[str]:
+def running_server(
+    env: dict[str, str], workers: int = 1, port: int | None = None, log_path: Path | None = None
+) -> Iterator[str]:
     """Start `pitwatch serve` on a free port (or `port`, e.g. to restart one that was
-    stopped); yields its base URL; stops it after."""
+    stopped); yields its base URL; stops it after. Its log goes to `log_path` if given."""
     port = port or free_port()
     # the log goes to a file: a pipe nobody reads would block the server once full
-    with tempfile.TemporaryFile(mode="w+") as log:
+    with log_path.open("w+") if log_path else tempfile.TemporaryFile(mode="w+") as log:
         proc = subprocess.Popen(
             [
                 sys.executable,

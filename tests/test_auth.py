@@ -53,6 +53,9 @@ PUBLIC = {
     ("POST", "/api/v1/auth/login"),
     ("GET", "/api/v1/health"),
     ("GET", "/api/v1/health/ready"),
+    # the link in each mail: its token is the capability (tests/test_mail.py)
+    ("GET", "/api/v1/unsubscribe"),
+    ("POST", "/api/v1/unsubscribe"),
 }
 
 
@@ -99,7 +102,13 @@ def test_scopes_are_enforced_on_every_endpoint(client: TestClient) -> None:
             ("/locate", "/project", "/datums/check")
         )
         wants_more = not reads or path.startswith(
-            ("/api/v1/users", "/api/v1/api-keys", "/api/v1/audit", "/api/v1/webhooks")
+            (
+                "/api/v1/users",
+                "/api/v1/api-keys",
+                "/api/v1/audit",
+                "/api/v1/webhooks",
+                "/api/v1/mqtt",
+            )
         )
         assert (r.status_code == 403) == wants_more, (method, path, r.status_code)
         workflow = (

@@ -11,7 +11,7 @@ from fastapi.responses import Response
 from pydantic import AfterValidator, Field
 
 from app.api.deps import DB, Admin, Reader
-from app.api.params import DbId, Id, Paging
+from app.api.params import DbId, Id, Line, Paging
 from app.api.schemas import In, ListOf, Out
 from app.services import cameras as camera_service
 
@@ -46,7 +46,7 @@ LIVE_KBPS = Field(ge=50, le=100000, description="bit rate sent to each viewer at
 class CameraIn(In):
     """A camera: give `height_m` (DEM datum) or `mast_height_m` (above ground), not both."""
 
-    name: str = Field(min_length=1, max_length=200)
+    name: Line = Field(min_length=1, max_length=200)
     latitude: float = Field(ge=-90, le=90)
     longitude: float = Field(ge=-180, le=180)
     height_m: float | None = Field(default=None, ge=-500, le=9000)
@@ -65,7 +65,7 @@ class CameraIn(In):
 class CameraPatch(In):
     """Changes to a camera; fields left out stay as they are."""
 
-    name: str | None = Field(default=None, min_length=1, max_length=200)
+    name: Line | None = Field(default=None, min_length=1, max_length=200)
     latitude: float | None = Field(default=None, ge=-90, le=90)
     longitude: float | None = Field(default=None, ge=-180, le=180)
     height_m: float | None = Field(default=None, ge=-500, le=9000)

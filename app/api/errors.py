@@ -48,12 +48,22 @@ def _clean(errors: list[Any]) -> list[dict[str, Any]]:
     return out
 
 
+def _invalid_status(request: Request, detail: list[dict[str, Any]]) -> int:
+    """422, but under /ogc what OGC API - Features asks: 404 for an unreadable path part (a
+    feature id that is no integer), else 400 (/req/core/query-param-invalid)."""
+    path = request.url.path
+    if path != "/ogc" and not path.startswith("/ogc/"):
+        return 422
+    return 404 if any(d["loc"][:1] == ["path"] for d in detail) else 400
+
+
 def install(app: FastAPI) -> None:
     """Register the exception handlers on `app`."""
 
     @app.exception_handler(RequestValidationError)
-    async def _validation(_: Request, exc: RequestValidationError) -> JSONResponse:
-        return JSONResponse({"detail": _clean(list(exc.errors()))}, status_code=422)
+    async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
+        detail = _clean(list(exc.errors()))
+        return JSONResponse({"detail": detail}, status_code=_invalid_status(request, detail))
 
     @app.exception_handler(ServiceError)
     async def _service(_: Request, exc: ServiceError) -> JSONResponse:

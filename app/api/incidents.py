@@ -9,7 +9,7 @@ from fastapi import APIRouter, Depends, Query, Request
 from pydantic import Field, model_validator
 
 from app.api.deps import DB, Operator, Reader, get_settings
-from app.api.params import ID_MAX, AckIn, Bound, Id, IdQ, Paging, ResolveIn, UndoIn
+from app.api.params import ID_MAX, AckIn, Bound, Id, IdQ, Note, Paging, ResolveIn, UndoIn
 from app.api.schemas import AlarmAuditOut, AlarmOut, In, Out
 from app.rules.kinds import AlarmKindName, AlarmStatusName, DispositionName, LevelName
 from app.services import incident_workflow as workflow
@@ -69,7 +69,7 @@ class BulkIn(In):
     ids: list[Annotated[int, Field(ge=1, le=ID_MAX)]] = Field(min_length=1, max_length=500)
     action: Literal["acknowledge", "resolve"]
     disposition: DispositionName | None = Field(default=None, description="for resolve")
-    note: str = Field(default="", max_length=4000)
+    note: Note = Field(default="", max_length=4000)
 
     @model_validator(mode="after")
     def _disposition_for_resolve(self) -> BulkIn:

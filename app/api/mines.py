@@ -6,7 +6,8 @@ from datetime import date, datetime
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, File, Form, Query, UploadFile
-from fastapi.responses import Response
+from fastapi.encoders import jsonable_encoder
+from fastapi.responses import JSONResponse, Response
 from pydantic import Field
 
 from app.api.deps import DB, Admin, Reader
@@ -15,12 +16,12 @@ from app.api.params import (
     DatumTransformationOut,
     Geometry,
     Id,
+    Line,
     Paging,
     datum_form,
 )
 from app.api.schemas import In, ListOf, Out
-from app.errors import InvalidError
-from app.services import mine_elevations, mine_import
+from app.services import mine_elevations, mine_export, mine_file_import
 from app.services import mines as mine_service
 
 router = APIRouter(prefix="/mines", tags=["mines"])
@@ -60,8 +61,8 @@ class ElevationFields(In):
 class MineIn(DatumFields, ElevationFields):
     """A licensed mine."""
 
-    name: str = Field(min_length=1, max_length=200)
-    licence_no: str = Field(min_length=1, max_length=100)
+    name: Line = Field(min_length=1, max_length=200)
+    licence_no: Line = Field(min_length=1, max_length=100)
     valid_from: date | None = None
     valid_to: date | None = None
     licensed_area: Geometry
@@ -84,8 +85,8 @@ class MineIn(DatumFields, ElevationFields):
 class MinePatch(DatumFields, ElevationFields):
     """Changes to a mine; fields left out stay as they are."""
 
-    name: str | None = Field(default=None, min_length=1, max_length=200)
-    licence_no: str | None = Field(default=None, min_length=1, max_length=100)
+    name: Line | None = Field(default=None, min_length=1, max_length=200)
+    licence_no: Line | None = Field(default=None, min_length=1, max_length=100)
     valid_from: date | None = None
     valid_to: date | None = None
     licensed_area: Geometry | None = None
@@ -136,6 +137,9 @@ class ImportOut(Out):
     created: list[int]
     updated: list[int]
     items: list[MineOut]
+    format: str = Field(description="shapefile, gpkg, kml, kmz, geojson or csv")
+    encoding: str = Field(description="the attribute encoding read with")
+    mapping: dict[str, str | None] = Field(description="mine field → the column read")
 
 
 def mine_out(m: Any) -> MineOut:
@@ -176,6 +180,41 @@ def list_mines(
     return {"items": [mine_out(m) for m in items], "next_cursor": nxt}
 
 
+_EXPORT_TYPES = {"gpkg": "application/geopackage+sqlite3", "shp": "application/zip"}
+
+
+@router.get(
+    "/export",
+    response_class=Response,
+    responses={
+        200: {
+            "content": {t: {} for t in _EXPORT_TYPES.values()},
+            "description": "layers mines and zones: a GeoPackage, or a zip of mines.shp and "
+            "zones.shp with .prj and .cpg",
+        }
+    },
+)
+def export_mines(
+    db: DB,
+    _: Reader,
+    format: Annotated[str, Query(pattern="^(gpkg|shp)$")] = "gpkg",
+    encoding: Annotated[
+        str, Query(pattern="^(UTF-8|GBK|GB18030)$", description="Shapefile attribute encoding")
+    ] = "UTF-8",
+    crs: Annotated[
+        str | None,
+        Query(max_length=20000, description="default: the rows' common CRS, else EPSG:4326"),
+    ] = None,
+) -> Response:
+    """Mines and restricted zones for a GIS: GeoPackage or Shapefile (GBK option)."""
+    data, filename = mine_export.export(db, format, encoding, crs)
+    return Response(
+        data,
+        media_type=_EXPORT_TYPES[format],
+        headers={"Content-Disposition": f'attachment; filename="{filename}"'},
+    )
+
+
 @router.get("/{mine_id}", response_model=MineOut)
 def get_mine(mine_id: Id, db: DB, _: Reader) -> MineOut:
     """One mine."""
@@ -198,29 +237,86 @@ def delete_mine(mine_id: Id, db: DB, who: Admin) -> Response:
     return Response(status_code=204)
 
 
-@router.post("/import", response_model=ImportOut, status_code=201)
+class ImportPreviewMine(Out):
+    """One mine as an import would store it."""
+
+    name: str
+    licence_no: str
+    valid_from: date | None
+    valid_to: date | None
+    min_elevation_m: float | None
+    max_elevation_m: float | None
+    area_m2: float = Field(description="geodesic area, m²")
+    bbox: list[float] = Field(description="WGS84 [min lon, min lat, max lon, max lat]")
+    parts: int = Field(description="polygon parts of the licensed area")
+    action: str = Field(description="created or updated (on_conflict=update)")
+
+
+class ImportPreviewOut(Out):
+    """What an import would do (dry_run=true); nothing was stored."""
+
+    format: str = Field(description="shapefile, gpkg, kml, kmz, geojson or csv")
+    layers: list[str]
+    encoding: str = Field(description="the attribute encoding read with")
+    crs: str | None = Field(description="the CRS the coordinates were read in")
+    columns: list[str] = Field(description="the file's attribute columns")
+    mapping: dict[str, str | None] = Field(description="mine field → the column read")
+    guessed: list[str] = Field(description="the fields whose column was guessed")
+    feature_count: int = Field(description="polygon features read")
+    skipped_features: int = Field(description="features without an area (points, lines)")
+    mine_count: int
+    features: list[ImportPreviewMine] = Field(description="the first 10 mines")
+
+
+_FILE_DOC = "Shapefile (zip), GeoPackage, KML, KMZ, GeoJSON FeatureCollection or CSV"
+
+
+@router.post(
+    "/import",
+    response_model=ImportOut,
+    status_code=201,
+    responses={200: {"model": ImportPreviewOut, "description": "dry_run=true: a preview"}},
+)
 def import_mines(
     db: DB,
     who: Admin,
-    file: Annotated[UploadFile, File(description="GeoJSON FeatureCollection or CSV")],
+    file: Annotated[UploadFile, File(description=_FILE_DOC)],
     datum: Annotated[dict[str, Any], Depends(datum_form)],
     crs: Annotated[str | None, Form(max_length=20000)] = None,
     on_conflict: Annotated[str, Form(pattern="^(error|update)$")] = "error",
     xy_order: Annotated[
         str, Form(pattern="^(easting_northing|northing_easting)$")
     ] = "easting_northing",
-) -> ImportOut:
-    """Import many mines at once; all or nothing."""
-    try:
-        text = file.file.read().decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise InvalidError("file is not UTF-8 text", ["body", "file"]) from exc
-    done = mine_import.import_mines(
-        db, text, file.filename or "", crs or None, on_conflict, xy_order, who.actor, datum
+    format: Annotated[
+        str | None,
+        Form(pattern="^(shapefile|gpkg|kml|kmz|geojson|csv)$", description="default: detected"),
+    ] = None,
+    encoding: Annotated[
+        str | None, Form(max_length=40, description="attribute encoding; default: .cpg, detected")
+    ] = None,
+    layer: Annotated[str | None, Form(max_length=200, description="default: mines, or all")] = None,
+    mapping: Annotated[
+        str | None,
+        Form(max_length=4000, description='JSON: mine field → column, e.g. {"name": "矿山名称"}'),
+    ] = None,
+    dry_run: Annotated[bool, Form(description="preview only; store nothing")] = False,
+) -> Any:
+    """Import many mines at once; all or nothing; dry_run previews."""
+    opts = mine_file_import.ImportOptions(
+        crs or None, on_conflict, xy_order, format, encoding or None, layer, mapping, dry_run
     )
+    done, info = mine_file_import.import_upload(
+        db, file.file.read(), file.filename or "", opts, who.actor, datum
+    )
+    if dry_run:
+        body = ImportPreviewOut.model_validate(info)
+        return JSONResponse(jsonable_encoder(body), status_code=200)
     db.commit()
     return ImportOut(
         created=[m.id for m, how in done if how == "created"],
         updated=[m.id for m, how in done if how == "updated"],
         items=[mine_out(m) for m, _ in done],
+        format=info["format"],
+        encoding=info["encoding"],
+        mapping=info["mapping"],
     )

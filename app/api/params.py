@@ -13,6 +13,7 @@ from app.api.schemas import In, Out
 from app.errors import InvalidError
 from app.rules.kinds import DispositionName
 from app.services.camera_json import normal_float
+from app.services.xml_chars import line_fault, note_fault
 
 INSTANT_MIN = datetime(1970, 1, 1, tzinfo=UTC)
 INSTANT_MAX = datetime(2200, 1, 1, tzinfo=UTC)
@@ -50,6 +51,28 @@ Instant = Annotated[AwareDatetime, AfterValidator(_sane_instant)]
 Bound = Annotated[AwareDatetime, AfterValidator(_sane_bound)]
 # a finite float that is not subnormal (bounds per field with Field(ge=..., le=...))
 Real = Annotated[float, Field(allow_inf_nan=False), AfterValidator(normal_float)]
+
+
+def _line(value: str) -> str:
+    """Refuse control characters in a single line of user text (a name, a number)."""
+    fault = line_fault(value)
+    if fault:
+        raise ValueError(fault)
+    return value
+
+
+def _note(value: str) -> str:
+    """Refuse control characters other than tab and line breaks in a note."""
+    fault = note_fault(value)
+    if fault:
+        raise ValueError(fault)
+    return value
+
+
+# one line of user text: no control characters (names, licence numbers); lengths per field
+Line = Annotated[str, AfterValidator(_line)]
+# user prose (notes): tab and line breaks allowed, no other control character
+Note = Annotated[str, AfterValidator(_note)]
 
 
 class DatumFields(In):
@@ -210,17 +233,17 @@ Paging = Annotated[Page, Depends()]
 class AckIn(In):
     """An acknowledgement."""
 
-    note: str = Field(default="", max_length=4000)
+    note: Note = Field(default="", max_length=4000)
 
 
 class ResolveIn(In):
     """A resolution."""
 
     disposition: DispositionName
-    note: str = Field(default="", max_length=4000)
+    note: Note = Field(default="", max_length=4000)
 
 
 class UndoIn(In):
     """An undo of a resolution."""
 
-    note: str = Field(default="", max_length=4000)
+    note: Note = Field(default="", max_length=4000)

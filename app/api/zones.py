@@ -10,7 +10,7 @@ from fastapi.responses import Response
 from pydantic import Field
 
 from app.api.deps import DB, Admin, Reader
-from app.api.params import DatumFields, DatumTransformationOut, Geometry, Id, Paging
+from app.api.params import DatumFields, DatumTransformationOut, Geometry, Id, Line, Paging
 from app.api.schemas import ListOf, Out
 from app.services import zones as zone_service
 
@@ -20,7 +20,7 @@ router = APIRouter(prefix="/restricted-zones", tags=["restricted zones"])
 class ZoneIn(DatumFields):
     """A restricted zone."""
 
-    name: str = Field(min_length=1, max_length=200)
+    name: Line = Field(min_length=1, max_length=200)
     description: str = Field(default="", max_length=5000)
     area: Geometry
     crs: str = Field(default="EPSG:4326", min_length=1, max_length=20000)
@@ -29,7 +29,7 @@ class ZoneIn(DatumFields):
 class ZonePatch(DatumFields):
     """Changes to a restricted zone."""
 
-    name: str | None = Field(default=None, min_length=1, max_length=200)
+    name: Line | None = Field(default=None, min_length=1, max_length=200)
     description: str | None = Field(default=None, max_length=5000)
     area: Geometry | None = None
     crs: str | None = Field(default=None, min_length=1, max_length=20000)

@@ -40,6 +40,7 @@ class OutboxMessage(Base):
     __table_args__ = (
         Index("ix_webhook_outbox_due", "status", "next_attempt_at"),
         Index("ix_webhook_outbox_channel_due", "channel", "status", "next_attempt_at"),
+        Index("ix_webhook_outbox_channel_target", "channel", "target", "id"),
     )
 
     id: Mapped[int] = mapped_column(primary_key=True)

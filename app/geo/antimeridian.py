@@ -24,6 +24,7 @@ from app.geo.rings import geojson_polygons
 Polys = list[list[np.ndarray]]
 _SNAP_DEG = 1e-9  # cut vertices this close to ±180° are put on it exactly
 _TURN = np.array([360.0, 0.0])  # one turn east, as an (x, y) offset
+MAX_TURNS = 3  # `cut` refuses a polygon wider than this many sheets of 360°
 
 
 def _continuous(lon: np.ndarray) -> np.ndarray | None:
@@ -81,7 +82,10 @@ def cut(polys: Polys) -> list[Polygon]:
         if x0 >= -180.0 and x1 <= 180.0:
             parts.append(poly)
             continue
-        for k in range(math.floor((x0 + 180.0) / 360.0), math.floor((x1 + 180.0) / 360.0) + 1):
+        first, last = math.floor((x0 + 180.0) / 360.0), math.floor((x1 + 180.0) / 360.0)
+        if last - first >= MAX_TURNS:
+            raise GeoError(f"a polygon spans over {MAX_TURNS} turns of longitude")
+        for k in range(first, last + 1):
             sheet = box(-180.0 + 360.0 * k, -90.0, 180.0 + 360.0 * k, 90.0)
             piece = shapely.transform(poly.intersection(sheet), lambda c, k=k: c - k * _TURN)
             piece = shapely.transform(piece, _snap)

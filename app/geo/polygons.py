@@ -153,6 +153,16 @@ def area_to_wgs84(
     link = link_for(crs, allx, ally, site, max_error_m, field="crs")
     out = [[np.column_stack(link.to_wgs84(r[:, 0], r[:, 1])) for r in rings] for rings in polys]
     out = antimeridian.unwrap(out, where)
+    for pi, rings in enumerate(out):
+        for ri, ring in enumerate(rings):
+            far = ~(np.abs(ring[:, 0]) <= 540.0) | ~(np.abs(ring[:, 1]) <= 90.0)
+            if far.any():
+                i = int(np.argmax(far))
+                raise GeoError(
+                    f"position {polys[pi][ri][i].tolist()} is not a place on Earth in "
+                    f"{crs_label(crs)}",
+                    f"{where(pi, ri)}[{i}]",
+                )
     geom = _build(out)
     if antimeridian.crosses(out):
         parts = antimeridian.cut(out)

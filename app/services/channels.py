@@ -16,6 +16,14 @@ def fanouts(settings: Any) -> list[Fanout]:
     out: list[Fanout] = []
     # each channel appends its fan-out here when configured (see app/services/mqtt_*.py,
     # app/services/mail_*.py)
+    if getattr(settings, "smtp_host", None):
+        from app.services import mail_send
+
+        out.append(mail_send.fanout)
+    if getattr(settings, "mqtt_url", None) is not None:
+        from app.services import mqtt_publish
+
+        out.append(mqtt_publish.fanout(settings))
     return out
 
 
@@ -30,6 +38,14 @@ def start(
     """Start the configured channels' workers: (thread, stop event) each."""
     out: list[tuple[threading.Thread, threading.Event]] = []
     # each channel starts its worker here when configured
+    if getattr(settings, "smtp_host", None):
+        from app.services import mail_send
+
+        out.append(mail_send.start_worker(factory, settings, name))
+    if getattr(settings, "mqtt_url", None) is not None:
+        from app.services import mqtt_publish
+
+        out.append(mqtt_publish.start(factory, settings, name))
     return out
 
 

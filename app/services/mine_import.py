@@ -1,4 +1,5 @@
-"""Bulk import of mines from a GeoJSON FeatureCollection or a CSV of corner points."""
+"""Bulk import of mines from a GeoJSON FeatureCollection or a CSV of corner points; every
+imported record (also from a Shapefile, GeoPackage or KML) becomes a mine here."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from app.geo.errors import GeoError
 from app.services import import_elevations as elev
 from app.services.datums import site_from_request
 from app.services.mines import create_mine, update_mine
+from app.services.xml_chars import one_line
 
 XY_ORDERS = ("easting_northing", "northing_easting")
 
@@ -58,10 +60,10 @@ def _number(
 
 def _mine_fields(props: dict[str, Any], loc: list[str | int]) -> dict[str, Any]:
     """The mine attributes of one feature or CSV group."""
-    name = str(props.get("name") or props.get("mine") or "").strip()
+    name = one_line(str(props.get("name") or props.get("mine") or "")).strip()
     if not name:
         raise InvalidError("a mine needs a name", [*loc, "name"])
-    licence = str(props.get("licence_no") or props.get("license_no") or name).strip()
+    licence = one_line(str(props.get("licence_no") or props.get("license_no") or name)).strip()
     out: dict[str, Any] = {
         "name": name[:200],
         "licence_no": licence[:100],
@@ -178,16 +180,34 @@ def import_mines(
 ) -> list[tuple[Mine, str]]:
     """Validate every record, then create or update them all (one transaction); `datum`
     holds the site transformation fields that apply to every record."""
-    if on_conflict not in ("error", "update"):
-        raise InvalidError("on_conflict must be 'error' or 'update'", ["body", "on_conflict"])
-    site_from_request(session, datum or {})  # the form's datum fields, checked once
-    if crs is not None:
-        try:
-            parse_crs(crs, "crs")  # the form's crs, named as such
-        except GeoError as exc:
-            raise InvalidError(exc.message, ["body", "crs"]) from exc
+    check_options(session, crs, on_conflict, datum)
     looks_json = filename.lower().endswith((".json", ".geojson")) or text.lstrip().startswith("{")
     records = parse_geojson(text, crs) if looks_json else parse_csv(text, crs, xy_order)
+    return store_records(session, records, on_conflict, actor, datum)
+
+
+def check_options(
+    session: Session, crs: str | None, on_conflict: str, datum: dict[str, Any] | None
+) -> None:
+    """The form's on_conflict, datum fields and crs, each named as such."""
+    if on_conflict not in ("error", "update"):
+        raise InvalidError("on_conflict must be 'error' or 'update'", ["body", "on_conflict"])
+    site_from_request(session, datum or {})
+    if crs is not None:
+        try:
+            parse_crs(crs, "crs")
+        except GeoError as exc:
+            raise InvalidError(exc.message, ["body", "crs"]) from exc
+
+
+def store_records(
+    session: Session,
+    records: list[dict[str, Any]],
+    on_conflict: str,
+    actor: str,
+    datum: dict[str, Any] | None = None,
+) -> list[tuple[Mine, str]]:
+    """Create or update the mines of parsed records (licence numbers unique in the file)."""
     seen: set[str] = set()
     for r in records:
         if r["licence_no"] in seen:

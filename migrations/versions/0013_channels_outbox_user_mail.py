@@ -31,6 +31,9 @@ def upgrade() -> None:
         batch_op.create_index(
             "ix_webhook_outbox_channel_due", ["channel", "status", "next_attempt_at"], unique=False
         )
+        batch_op.create_index(
+            "ix_webhook_outbox_channel_target", ["channel", "target", "id"], unique=False
+        )
 
     with op.batch_alter_table("users", schema=None) as batch_op:
         batch_op.add_column(sa.Column("email", sa.String(length=254), nullable=True))
@@ -62,6 +65,7 @@ def downgrade() -> None:
 
     op.execute("DELETE FROM webhook_outbox WHERE endpoint_id IS NULL")
     with op.batch_alter_table("webhook_outbox", schema=None) as batch_op:
+        batch_op.drop_index("ix_webhook_outbox_channel_target")
         batch_op.drop_index("ix_webhook_outbox_channel_due")
         batch_op.alter_column("endpoint_id", existing_type=sa.Integer(), nullable=False)
         batch_op.drop_column("order_key")

@@ -1,9 +1,9 @@
 // Administration: users, API keys, webhooks (secrets shown once), mine import, and the
 // reference-point tool (pixel in the picture + point on the map, repeated, then a fit).
-import { api, describe } from "./api.js";
+import { api } from "./api.js";
 import { el, when } from "./dom.js";
 import { has, t } from "./i18n.js";
-import { datumLabel, reload as reloadSites } from "./sites.js";
+import { initImport } from "./importpreview.js";
 import { label, terms } from "./vocab.js";
 
 const role = (r) => (has(`role.${r}`) ? t(`role.${r}`) : r);
@@ -40,8 +40,9 @@ async function deliveries(id) {
 
 // The cards of this module. A card shows the refusal of its last failed action until
 // the next success of any action here (each success reloads every card's list, so an
-// older message would describe a state that is gone).
-const CARDS = ["user-form", "key-form", "hook-form", "import-form"];
+// older message would describe a state that is gone). The import card keeps its own
+// (importpreview.js: each beside the field it names).
+const CARDS = ["user-form", "key-form", "hook-form"];
 
 function clearErrors() {
   for (const id of CARDS) document.getElementById(id)?.querySelector(".error")?.remove();
@@ -100,20 +101,7 @@ export function initAdmin() {
     const h = await api("/webhooks", { method: "POST", body: { url: f.get("url"), event_types: f.get("types").split(",").map((s) => s.trim()) } });
     document.getElementById("hook-secret").textContent = t("admin.hook_secret", { secret: h.secret });
   });
-  form("import-form", async (f) => {
-    const body = new FormData();
-    body.append("file", f.get("file"));
-    for (const k of ["crs", "xy_order", "towgs84", "site_transformation"]) if (f.get(k)) body.append(k, f.get(k));
-    const csrf = decodeURIComponent((document.cookie.match(/(?:^|; )pitwatch_csrf=([^;]+)/) || [])[1] || "");
-    const r = await fetch("/api/v1/mines/import", { method: "POST", body, headers: { "X-CSRF-Token": csrf } });
-    const j = await r.json();
-    if (!r.ok) throw new Error(describe(j.detail));
-    const how = j.items[0]?.datum_transformation;
-    document.getElementById("import-result").textContent =
-      t("admin.imported", { created: j.created.length, updated: j.updated.length }) +
-      (how ? ` · ${datumLabel(how)}` : "");
-    await reloadSites(); // the imported mines on the map and in the mine list
-  });
+  initImport(document.getElementById("import-form"));
   document.getElementById("rp-clear").onclick = () => { pairs.length = 0; document.getElementById("rp-list").replaceChildren(); };
   document.getElementById("rp-fit").onclick = async () => {
     const out = document.getElementById("rp-result");

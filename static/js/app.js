@@ -124,6 +124,9 @@ async function start(me) {
   // the alarm page's link to its incident
   document.addEventListener("pitwatch:open-incident", (e) => { e.preventDefault(); state.openIncident(Number(e.detail.id)); });
   await loadIncidents(state);
+  // a mail's link: index.html#incident-12 opens that incident (app/services/mail_items.py)
+  const linked = /^#incident-(\d+)$/.exec(location.hash);
+  if (linked) state.openIncident(Number(linked[1]));
   const admin = (me.scopes ?? []).includes("admin");
   document.getElementById("admin-tab").hidden = !admin;
   document.body.classList.toggle("can-operate", admin || (me.scopes ?? []).includes("operate"));

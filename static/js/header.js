@@ -3,6 +3,7 @@
 import { api } from "./api.js";
 import { el } from "./dom.js";
 import { LANGUAGES, has, language, setLanguage, t, zoneLabel } from "./i18n.js";
+import { mailButton } from "./mailprefs.js";
 
 // a language's name in that language (the switch's label)
 function switcher() {
@@ -24,6 +25,7 @@ export function showWho(me) {
   document.getElementById("who").replaceChildren(
     el("span", { class: "who-name", title: t("header.zone_title", { zone: zoneLabel() }) },
       t("header.who", { name: me.name, role: roleText })),
+    mailButton(me),
     switcher(),
     el("button", { id: "signout", type: "button", onclick: async () => { await api("/auth/logout", { method: "POST" }); location.reload(); } },
       t("header.sign_out")));

@@ -306,13 +306,13 @@ def test_import_form_takes_the_site_transformation_and_lists_it(browser, tmp_pat
         page.set_input_files("#import-form input[name=file]", str(csv))
         page.fill("#import-form input[name=crs]", "EPSG:2383")
         page.select_option("#import-form select[name=xy_order]", "northing_easting")
-        page.click("#import-form button")
+        page.click("#import-go")
         try:
             page.locator("#import-form .error", has_text="Xian 1980").wait_for(timeout=20000)
         finally:
             page.screenshot(path=str(SHOTS / "admin-import-datum-refused.png"))
         page.fill("#import-form input[name=towgs84]", "24,-123,-94,0.02,-0.25,-0.13,1.1")
-        page.click("#import-form button")
+        page.click("#import-go")
         page.locator("#import-result", has_text="7-parameter Helmert").wait_for(timeout=20000)
         assert page.locator("#import-form .error").count() == 0
         item = page.locator("#admin-mine-list li", has_text="Dongkeng")

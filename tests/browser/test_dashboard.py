@@ -231,7 +231,7 @@ def test_admin_pages_and_roles(browser, tmp_path: Path) -> None:  # type: ignore
             ' "coordinates": [[[8.07, 46.44], [8.08, 46.44], [8.08, 46.45], [8.07, 46.44]]]}}]}'
         )
         page.set_input_files("#import-form input[type=file]", str(gj))
-        page.click("#import-form button")
+        page.click("#import-go")
         page.wait_for_function(
             "document.getElementById('import-result').textContent.includes('imported')"
         )
