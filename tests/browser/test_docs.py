@@ -33,8 +33,18 @@ def test_docs_render_offline(browser, tmp_path: Path) -> None:  # type: ignore[n
         page.route("**/*", gate)
         page.goto(f"{base}/docs")
         page.locator(".opblock").first.wait_for(timeout=15000)
-        assert page.locator(".opblock").count() > 20
-        assert page.locator(".opblock-summary-path", has_text="/api/v1/alarms").count() > 0
+        # a spec this large is rendered near the viewport only: scroll through it, collecting
+        # the operations' paths on the way
+        seen: set[str] = set()
+        for _ in range(200):
+            seen.update(page.locator(".opblock-summary-path").all_inner_texts())
+            if page.evaluate("innerHeight + scrollY >= document.body.scrollHeight - 2"):
+                break
+            page.mouse.wheel(0, 900)
+            page.wait_for_timeout(50)
+        assert len(seen) > 60, sorted(seen)
+        assert {"/api/v1/alarms", "/ogc/collections", "/api/v1/alerts.cap"} <= seen, sorted(seen)
+        page.evaluate("scrollTo(0, 0)")
         assert "PitWatch" in page.locator(".info .title").inner_text()
         SHOTS.mkdir(parents=True, exist_ok=True)
         page.screenshot(path=str(SHOTS / "docs-offline-1920.png"))
