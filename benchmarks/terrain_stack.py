@@ -17,11 +17,11 @@ from pathlib import Path
 import numpy as np
 from affine import Affine
 from pyproj import Transformer
-from rasterio.io import MemoryFile
 
 from app.geo.dem import prepare_dem
 from app.geo.raycast import Terrain
 from app.geo.terrain_stack import compose, plan
+from tests.geotiff import float_tif
 
 DEM = Path("/work/shared/data/dem/aletsch_aster_25m_epsg21781.tif")
 
@@ -33,18 +33,7 @@ def _survey(cell: float, half: float = 500.0) -> bytes:
     c = (np.arange(n) + 0.5) * cell - half
     r2 = (c[None, :] ** 2 + c[:, None] ** 2) / 300.0**2
     h = (2100.0 - 40.0 * np.clip(1 - r2, 0, None)).astype(np.float32)
-    with MemoryFile() as mem:
-        with mem.open(
-            driver="GTiff",
-            width=n,
-            height=n,
-            count=1,
-            dtype="float32",
-            crs="EPSG:2056",
-            transform=Affine(cell, 0, x - half, 0, -cell, y + half),
-        ) as dst:
-            dst.write(h, 1)
-        return bytes(mem.read())
+    return float_tif(h, Affine(cell, 0, x - half, 0, -cell, y + half), "EPSG:2056")
 
 
 def main() -> None:
