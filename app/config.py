@@ -113,6 +113,14 @@ class Settings(BaseSettings):
         default="excavator,bulldozer,loader,drill",
         description="comma-separated classes that count as mining equipment",
     )
+    physics_gate: bool = Field(
+        default=True,
+        description="a detection whose metric size or speed is implausible raises no alarm",
+    )
+    physics_priors: str | None = Field(
+        default=None,
+        description='JSON overrides of the class priors, e.g. {"excavator": {"max_speed_mps": 2}}',
+    )
     alarm_inertia: int = Field(default=3, ge=1, le=1000, description="consecutive detections")
     alarm_min_dwell_s: float = Field(default=10.0, ge=0, description="seconds held")
     episode_timeout_s: float = Field(default=300.0, gt=0, description="unseen this long: ended")
@@ -246,6 +254,20 @@ class Settings(BaseSettings):
     mqtt_tracker_active_s: float = Field(
         default=600.0, gt=0, description="a machine unseen this long leaves Home Assistant"
     )
+
+    @field_validator("physics_priors")
+    @classmethod
+    def _priors_parse(cls, v: str | None) -> str | None:
+        """Valid JSON priors (checked at start, not at the first detection)."""
+        if v is not None and v.strip():
+            from app.rules.physics import priors_from
+
+            try:
+                priors_from(v)
+            except (ValueError, TypeError) as exc:  # json.JSONDecodeError is a ValueError
+                raise ValueError(f"PITWATCH_PHYSICS_PRIORS: {exc}") from None
+            return v
+        return None
 
     @field_validator("mqtt_url")
     @classmethod

@@ -73,8 +73,10 @@ def make_site(client: TestClient) -> Site:
     return Site(cid, mine_id, expired, zone, px)
 
 
-def box(px: tuple[float, float], w: float = 24, h: float = 18) -> list[float]:
-    """A box whose bottom centre is the pixel."""
+def box(px: tuple[float, float], w: float = 4, h: float = 3) -> list[float]:
+    """A box whose bottom centre is the pixel; by default the size of a 4-9 m machine at
+    the 2-5 km of SPOTS through the test camera (fx 1800 px at zoom 1): the server judges
+    a box's metric size (app/rules/physics.py), and 24 px there would be 30-60 m."""
     return [px[0] - w / 2, px[1] - h, px[0] + w / 2, px[1]]
 
 

@@ -10,6 +10,7 @@ from sqlalchemy import (
     Float,
     ForeignKey,
     Integer,
+    LargeBinary,
     String,
     Text,
     UniqueConstraint,
@@ -41,6 +42,11 @@ class Track(Base):
     site_track_id: Mapped[int | None] = mapped_column(
         ForeignKey("site_tracks.id", ondelete="SET NULL"), index=True
     )
+    # the ground motion filter's state (app/geo/motion.py), speed and acceleration with sigmas
+    motion: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    # a re-labelling hint for the supervisor, e.g. "suspected_excavator" (app/rules/physics.py)
+    hint: Mapped[str | None] = mapped_column(String(32))
+    hint_since: Mapped[datetime | None] = mapped_column(UTCDateTime())
 
 
 class SiteTrack(Base):
@@ -126,6 +132,27 @@ class Detection(Base):
     # camera's ray on the terrain); when fused, this camera's own terrain hit is kept here
     position_source: Mapped[str | None] = mapped_column(String(8))
     single_position: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    # physics (app/rules/physics.py): plausible | too_small | too_large | too_fast | airborne,
+    # None when not judged; an implausible detection is stored but raises no alarm
+    plausibility: Mapped[str | None] = mapped_column(String(16), index=True)
+    physics: Mapped[dict[str, Any] | None] = mapped_column(JSON)  # the measured values
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+
+
+class EquipmentTemplate(Base):
+    """A silhouette of a machine (grey PNG) the motion detector matches its blobs against."""
+
+    __tablename__ = "equipment_templates"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    cls: Mapped[str] = mapped_column(String(40), index=True)
+    png: Mapped[bytes] = mapped_column(LargeBinary, deferred=True)
+    width: Mapped[int] = mapped_column(Integer)
+    height: Mapped[int] = mapped_column(Integer)
+    detection_id: Mapped[int | None] = mapped_column(
+        ForeignKey("detections.id", ondelete="SET NULL")
+    )
+    created_by: Mapped[str] = mapped_column(String(100))
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
 
 

@@ -17,13 +17,16 @@ from datetime import datetime
 from functools import cache
 from typing import Any
 
-from sqlalchemy import JSON, insert, select, update
+from sqlalchemy import JSON, insert, or_, select, update
 from sqlalchemy.dialects import postgresql
 from sqlalchemy.orm import Session
 
 from app.db.base import utcnow
 from app.db.detection_models import Detection
 from app.db.pagination import paginate
+from app.rules.physics import Plausibility
+
+PLAUSIBLE = Plausibility.PLAUSIBLE.value
 
 
 @dataclass
@@ -58,6 +61,8 @@ class DetRow:
     site_track_id: int | None = None
     position_source: str | None = None  # fused | single, for a located row
     single_position: dict[str, Any] | None = None  # this camera's terrain hit, when fused
+    plausibility: str | None = None  # the physics verdict (app/rules/physics.py)
+    physics: dict[str, Any] | None = None  # its measured values and reason
     id: int | None = None
     fusion: dict[str, Any] | None = None  # how it was fused (answered, not stored)
 
@@ -133,6 +138,8 @@ def link_streak(
             Detection.mine_id == mine_id,
             Detection.zone_id == zone_id,
             Detection.captured_at >= since,
+            # an implausible sighting (a bird on the same track) is no evidence of the alarm
+            or_(Detection.plausibility.is_(None), Detection.plausibility == PLAUSIBLE),
         )
         .values(alarm_id=alarm_id)
     )

@@ -21,8 +21,9 @@ from app.geo.georef import Located, locate
 from app.rules.episodes import Settings as EpisodeSettings
 from app.rules.incidents import Settings as IncidentSettings
 from app.rules.kinds import DetectionStatus, EventType, Relation
+from app.rules.physics import PRIORS, Prior, priors_from
 from app.rules.relations import Verdict, classify
-from app.services import events, idempotency, terrain
+from app.services import events, idempotency, physics, terrain
 from app.services.alarm_rules import TRACK_FIELDS, Rules, RuleState, apply, end_stale, seen_by
 from app.services.area_index import areas_near, mine_rules
 from app.services.camera_cache import CameraState, camera_state
@@ -44,6 +45,8 @@ class IngestConfig:
     mining_classes: frozenset[str]
     max_future_s: float
     fusion: FusionConfig = field(default_factory=FusionConfig)
+    priors: dict[str, Prior] = field(default_factory=lambda: dict(PRIORS))
+    physics_gate: bool = True  # implausible detections raise no alarm
 
     @classmethod
     def from_settings(cls, s: Settings) -> IngestConfig:
@@ -65,6 +68,8 @@ class IngestConfig:
                 speed_mps=s.fusion_speed_mps,
                 terrain_change_m=s.fusion_terrain_change_m,
             ),
+            priors_from(s.physics_priors),
+            s.physics_gate,
         )
 
 
@@ -196,6 +201,8 @@ def _item(i: int, det: DetRow) -> dict[str, Any]:
         "single_position": det.single_position,
         "fusion": det.fusion,
         "alarm_id": det.alarm_id,
+        "plausibility": det.plausibility,
+        "physics": det.physics,
     }
 
 
@@ -305,15 +312,23 @@ def _pin_evidence(session: Session, det: DetRow, window_s: float) -> None:
 
 
 def _apply_rules(
-    session: Session, state: RuleState, dets: list[DetRow], tracks: list[Any], fusion: Fusion
+    session: Session,
+    state: RuleState,
+    dets: list[DetRow],
+    tracks: list[Any],
+    fusion: Fusion,
+    gate: bool,
 ) -> None:
     """Run the alarm rule on each tracked detection, in batch order, on the lead track of
-    its site track (one alarm per machine, whichever camera sees it)."""
+    its site track (one alarm per machine, whichever camera sees it); with `gate`, a
+    physically implausible detection is stored but not judged."""
     with session.no_autoflush:
         for det, track, lead, st in zip(
             dets, tracks, fusion.leads, fusion.site_tracks, strict=True
         ):
             if track is None or lead is None:
+                continue
+            if gate and not physics.raises_alarms(det.plausibility):
                 continue
             if lead is not track:
                 seen_by(track, det)
@@ -388,8 +403,24 @@ def ingest(
         for i, o in enumerate(objs)
     ]
     _mark_fused(dets, fusion, loc)
+    inside = [vd is not None and vd.relation == Relation.INSIDE for vd in verdicts]
+    judged = physics.judge(
+        v.model if v else None,
+        objs,
+        uv,
+        loc,
+        floc,
+        tracks,
+        inside,
+        t,
+        cfg.priors,
+        v.sigmas.pixel_px if v else 1.0,
+    )
+    for det, j in zip(dets, judged, strict=True):
+        det.plausibility = j.plausibility
+        det.physics = {**j.physics, "reason": j.reason} if j.physics is not None else None
     state = RuleState(session, fusion.leads, cfg.rules, mine_rules(session, st.mines_gen), episodes)
-    _apply_rules(session, state, dets, tracks, fusion)
+    _apply_rules(session, state, dets, tracks, fusion, cfg.physics_gate)
     session.flush()  # new alarms and the tracks, before the rows that name them
     insert_rows(session, dets)  # one statement, ids included
     state.announce()

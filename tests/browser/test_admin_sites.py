@@ -27,6 +27,11 @@ def _watch(page) -> list[str]:  # type: ignore[no-untyped-def]
     """Collect console errors and uncaught exceptions of a page."""
     errors: list[str] = []
     page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    # a server error names its URL (the console's "Failed to load resource" does not)
+    page.on(
+        "response",
+        lambda r: errors.append(f"{r.status} {r.request.method} {r.url}") if r.status >= 500 else None,
+    )
     page.on("pageerror", lambda e: errors.append(str(e)))
     page.on("dialog", lambda d: d.accept())
     return errors
@@ -297,7 +302,8 @@ def test_import_form_takes_the_site_transformation_and_lists_it(browser, tmp_pat
         "mine,ring,point,x,y\n"
         + "".join(f"Dongkeng,0,{i},{x},{y}\n" for i, (x, y) in enumerate(corners))
     )
-    with running_server(env) as base, httpx.Client(base_url=base, timeout=60) as c:
+    log = tmp_path / "server.log"
+    with running_server(env, log_path=log) as base, httpx.Client(base_url=base, timeout=60) as c:
         _user(c, "root", "admin")
         page = browser.new_page(viewport={"width": 1600, "height": 900})
         errors = _watch(page)
@@ -319,4 +325,4 @@ def test_import_form_takes_the_site_transformation_and_lists_it(browser, tmp_pat
         item.wait_for(timeout=5000)
         assert "EPSG:2383" in item.inner_text() and "accuracy not stated" in item.inner_text()
         page.screenshot(path=str(SHOTS / "admin-import-datum.png"))
-        assert [e for e in errors if "422" not in e] == []
+        assert [e for e in errors if "422" not in e] == [], log.read_text()[-4000:]
