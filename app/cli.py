@@ -302,6 +302,11 @@ def cmd_detect(args: argparse.Namespace) -> int:
             weights=Path(args.weights) if args.weights else None,
             classes=tuple(c.strip() for c in args.classes.split(",") if c.strip()),
             motion_class=args.motion_class,
+            classify=not args.no_classify,
+            templates_dir=Path(args.templates) if args.templates else None,
+            server_templates=not args.no_server_templates,
+            drop_unknown=args.drop_unknown,
+            server_assist=args.server_assist,
             queue_dir=Path(args.queue_dir) if args.queue_dir else None,
             start=datetime.fromisoformat(args.start_time) if args.start_time else None,
             fps=args.fps,
@@ -404,7 +409,28 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.add_argument("--weights", help="ONNX weights (YOLOv5/v8 layout) for --backend onnx")
     t.add_argument("--classes", default="excavator,truck,bulldozer", help="ONNX class names")
-    t.add_argument("--motion-class", default="excavator", help="class reported for motion")
+    t.add_argument(
+        "--motion-class", default="excavator", help="class of every motion blob (--no-classify)"
+    )
+    t.add_argument(
+        "--no-classify",
+        action="store_true",
+        help="motion: do not classify blobs (colour, shape, speed, templates); all --motion-class",
+    )
+    t.add_argument("--templates", metavar="DIR", help="grey silhouettes named <class>_*.png")
+    t.add_argument(
+        "--no-server-templates",
+        action="store_true",
+        help="do not fetch the server's template library (GET /api/v1/templates)",
+    )
+    t.add_argument(
+        "--drop-unknown", action="store_true", help="do not send blobs classified unknown"
+    )
+    t.add_argument(
+        "--server-assist",
+        action="store_true",
+        help="learn metres per pixel from the server's answers; drop blobs of no machine's size",
+    )
     t.add_argument("--queue-dir", help="disk queue kept while the server is unreachable")
     t.add_argument("--start-time", help="ISO time of a file's first frame (default: now)")
     t.add_argument("--fps", type=float, default=1.0, help="frame rate of an image folder")
@@ -416,7 +442,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="post a still frame this often even with nothing detected (camera checks); 0: never",
     )
     t.add_argument("--max-frames", type=int)
-    t.add_argument("--results", help="write the server's answers (JSON) here")
+    t.add_argument(
+        "--results", help="write the server's answers (JSON) here (folder or file sources)"
+    )
     t.add_argument("--onvif", metavar="URL", help="read PTZ from the camera: http://HOST[:PORT]")
     t.add_argument("--onvif-user", default="admin", help="ONVIF user name")
     t.add_argument(

@@ -38,6 +38,7 @@ from app.api import (
     ogc,
     ortho,
     surveys,
+    templates,
     tracks,
     vocabulary,
     volumes,
@@ -141,6 +142,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         mqtt,
         vocabulary,
         volumes,
+        templates,
         health,
     ):
         api.include_router(module.router)

@@ -37,7 +37,8 @@ def test_alarm_opens_after_inertia_and_dwell_then_workflow(client: TestClient) -
     s = make_site(client)
     t = t0()
     frame = post_frame(client, s, t + timedelta(seconds=12))
-    obj = {"class": "excavator", "bbox": box(s.px["cross"]), "track_id": "exc-7"}
+    # 8 x 5 px: an 8 x 5 m machine at the cross spot's 1.95 km (its outline is checked below)
+    obj = {"class": "excavator", "bbox": box(s.px["cross"], 8, 5), "track_id": "exc-7"}
     got = [_post(client, batch(s, [obj], t + timedelta(seconds=6 * k)))[0] for k in range(3)]
     assert [g["alarm_id"] for g in got[:2]] == [None, None]
     alarm_id = got[2]["alarm_id"]
@@ -90,8 +91,8 @@ def test_alarm_opens_after_inertia_and_dwell_then_workflow(client: TestClient) -
     ev = client.get(f"{url}/evidence.jpg", headers=ADMIN)
     assert ev.status_code == 200 and ev.headers["content-type"] == "image/jpeg"
     img = cv2.imdecode(np.frombuffer(ev.content, np.uint8), cv2.IMREAD_COLOR).astype(int)
-    x1, y1, x2, _ = (int(round(c)) for c in box(s.px["cross"]))
-    edge = img[y1 - 1 : y1 + 2, x1 + 3 : x2 - 3]
+    x1, y1, x2, _ = (int(round(c)) for c in obj["bbox"])
+    edge = img[y1 - 1 : y1 + 2, x1 + 2 : x2 - 2]
     assert (np.abs(edge - [0, 200, 255]).sum(axis=2) < 120).mean() > 0.5
     green = (img[:, :, 1] > 150) & (img[:, :, 0] < 110) & (img[:, :, 2] < 110)
     assert green.sum() > 500
@@ -321,7 +322,7 @@ def test_evidence_label_of_a_box_at_the_right_edge_stays_in_the_picture(
     t = t0()
     post_frame(client, s, t)
     u, v = s.px["cross"]
-    edge_box = [1880.0, v - 18, 1915.0, v]
+    edge_box = [1903.0, v - 5, 1915.0, v]  # a 12 x 5 m machine at 1.95 km
     obj = {"class": "excavator", "bbox": edge_box, "ground_point": [u, v], "track_id": "edge"}
     r = client.post("/api/v1/detections", headers=ADMIN, json=batch(s, [obj], t))
     assert r.status_code == 201, r.text

@@ -119,6 +119,8 @@ def test_scopes_are_enforced_on_every_endpoint(client: TestClient) -> None:
             "/pose-health/check",
             "/cameras/look",
             "/cameras/1/patrol",
+            "/templates",  # the equipment-template library (issue 21): supervisors curate it
+            "/templates/template_id",
         )
         is_workflow = path.endswith(workflow)
         r = client.request(method, path, headers=operate)

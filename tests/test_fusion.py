@@ -66,7 +66,7 @@ def _post(
         "camera_id": cid,
         "captured_at": t.isoformat(),
         "ptz": ptz,
-        "objects": [{"class": "excavator", "bbox": box(px, 12, 10), "track_id": tid}],
+        "objects": [{"class": "excavator", "bbox": box(px), "track_id": tid}],
     }
     r = client.post("/api/v1/detections", headers=ADMIN, json=body)
     assert r.status_code == 201, r.text
@@ -141,7 +141,7 @@ def test_no_fusion_across_classes_or_time(client: TestClient) -> None:
         "camera_id": b,
         "captured_at": (t + timedelta(seconds=0.2)).isoformat(),
         "ptz": ptz_b,
-        "objects": [{"class": "truck", "bbox": box((pb["u"], pb["v"]), 12, 10), "track_id": "b-2"}],
+        "objects": [{"class": "truck", "bbox": box((pb["u"], pb["v"])), "track_id": "b-2"}],
     }
     r = client.post("/api/v1/detections", headers=ADMIN, json=body)
     d = r.json()["detections"][0]
@@ -171,9 +171,7 @@ def _post_many(
         "camera_id": cid,
         "captured_at": t.isoformat(),
         "ptz": ptz,
-        "objects": [
-            {"class": "excavator", "bbox": box(px, 12, 10), "track_id": tid} for px, tid in objs
-        ],
+        "objects": [{"class": "excavator", "bbox": box(px), "track_id": tid} for px, tid in objs],
     }
     r = client.post("/api/v1/detections", headers=ADMIN, json=body)
     assert r.status_code == 201, r.text

@@ -51,6 +51,8 @@ RESULT_KEYS = {
     "single_position",
     "fusion",
     "alarm_id",
+    "plausibility",
+    "physics",
 }
 BATCH_KEYS = {"camera_id", "captured_at", "detections"}
 

@@ -362,7 +362,7 @@ def test_alarm_evidence_from_each_camera(client: TestClient) -> None:
     assert alarm_id
     t2 = t + timedelta(seconds=1)
     f2 = _frame(client, c2, PTZ2, t2, CAM2["width"], CAM2["height"], seed=2)
-    bbox2 = box(px2["cross"], w=40, h=30)
+    bbox2 = box(px2["cross"], w=5, h=3)
     body2 = {
         "camera_id": c2,
         "captured_at": t2.isoformat(),
@@ -410,7 +410,7 @@ def test_alarm_evidence_from_each_camera(client: TestClient) -> None:
     img = _decode(r.content)
     stored = _decode(client.get(f"/api/v1/frames/{f2}.jpg", headers=ADMIN).content)
     assert img.shape == stored.shape == (CAM2["height"], CAM2["width"], 3)
-    assert _box_pixels(img, bbox2) > 100
+    assert _box_pixels(img, bbox2) > 15  # a 5x3 px machine: its outline, not noise
     assert _box_pixels(stored, bbox2) < 5
     # away from the box, the licence lines and the stamp the picture is the stored frame
     diff = np.abs(img.astype(int) - stored.astype(int)).max(axis=2)
@@ -457,7 +457,7 @@ def test_two_cameras_through_ingest(client: TestClient) -> None:
         answers.append(_detect(client, batch(s, [obj1], at, frame_id=f1)))
         at2 = at + timedelta(seconds=0.5)
         f2 = _frame(client, c2, PTZ2, at2, CAM2["width"], CAM2["height"], seed=10 + k)
-        obj2 = {"class": "excavator", "bbox": box(px2["cross"], w=40, h=30), "track_id": "A"}
+        obj2 = {"class": "excavator", "bbox": box(px2["cross"], w=5, h=3), "track_id": "A"}
         body = {"camera_id": c2, "captured_at": at2.isoformat(), "ptz": PTZ2, "frame_id": f2}
         answers.append(_detect(client, {**body, "objects": [obj2]}))
     ids = {a["site_track_id"] for a in answers}
@@ -509,4 +509,4 @@ def test_two_cameras_through_ingest(client: TestClient) -> None:
     assert len(second) == 1 and second[0]["url"], detail["camera_evidence"]
     img = _decode(client.get(second[0]["url"], headers=ADMIN).content)
     assert img.shape == (CAM2["height"], CAM2["width"], 3)
-    assert _box_pixels(img, box(px2["cross"], w=40, h=30)) > 100
+    assert _box_pixels(img, box(px2["cross"], w=5, h=3)) > 15

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Any
+from typing import Annotated, Any, get_args
 
 from fastapi import APIRouter, Depends, Header, Query
 from fastapi.responses import JSONResponse
@@ -11,6 +11,13 @@ from pydantic import Field
 
 from app.api.deps import DB, Ingestor, Reader, get_settings
 from app.api.params import Bound, DbId, IdQ, IngestPtz, Instant, Paging
+from app.api.physics_schemas import (
+    IMPLAUSIBLE,
+    PLAUSIBILITY_DOC,
+    PhysicsOut,
+    PlausibilityFilter,
+    PlausibilityName,
+)
 from app.api.schemas import (
     DetectionOut,
     DetectionStatus,
@@ -98,6 +105,10 @@ class DetectionResult(Out):
     )
     fusion: FusionInfo | None = Field(default=None, description="when fused: how")
     alarm_id: int | None
+    plausibility: PlausibilityName | None = Field(default=None, description=PLAUSIBILITY_DOC)
+    physics: PhysicsOut | None = Field(
+        default=None, description="the measured size and speed behind the verdict"
+    )
 
 
 class BatchOut(Out):
@@ -106,6 +117,16 @@ class BatchOut(Out):
     camera_id: int
     captured_at: datetime = Field(description="as sent (its time zone kept)")
     detections: list[DetectionResult]
+
+
+def _verdicts(wanted: list[str] | None) -> frozenset[str] | None:
+    """The verdicts a plausibility filter asks for (`implausible`: every one but plausible)."""
+    if not wanted:
+        return None
+    out: set[str] = set()
+    for w in wanted:
+        out |= set(get_args(PlausibilityName)) - {"plausible"} if w == IMPLAUSIBLE else {w}
+    return frozenset(out)
 
 
 def ingest_config(settings: Annotated[Settings, Depends(get_settings)]) -> IngestConfig:
@@ -149,7 +170,16 @@ def get_detections(
     camera_id: IdQ = None,
     relation: Annotated[RelationName | None, Query()] = None,
     since: Annotated[Bound | None, Query(description="captured at or after")] = None,
+    plausibility: Annotated[
+        list[PlausibilityFilter] | None,
+        Query(
+            description="only these physics verdicts (repeat the parameter for several); "
+            "`implausible`: any verdict but plausible"
+        ),
+    ] = None,
 ) -> dict[str, Any]:
-    """Stored detections, newest first (for the map's recent positions)."""
-    rows, nxt = list_detections(db, camera_id, relation, since, page.cursor, page.limit)
+    """Stored detections, newest first (for the map's recent positions), each with its
+    physics verdict and the measured size and speed behind it."""
+    verdicts = _verdicts(plausibility)
+    rows, nxt = list_detections(db, camera_id, relation, since, page.cursor, page.limit, verdicts)
     return {"items": rows, "next_cursor": nxt}

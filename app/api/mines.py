@@ -80,6 +80,11 @@ class MineIn(DatumFields, ElevationFields):
     alarm_min_dwell_s: float | None = Field(
         default=None, ge=0, le=86400, description="seconds held; default: global"
     )
+    suspected_excavator_alarms: bool = Field(
+        default=False,
+        description="judge a truck track hinted suspected_excavator (standing 10 minutes "
+        "inside a licence) as an excavator in the alarm rule; false: the hint is only reported",
+    )
 
 
 class MinePatch(DatumFields, ElevationFields):
@@ -95,6 +100,7 @@ class MinePatch(DatumFields, ElevationFields):
     cross_border_radius_m: float | None = Field(default=None, ge=0, le=100000)
     alarm_inertia: int | None = Field(default=None, ge=1, le=1000)
     alarm_min_dwell_s: float | None = Field(default=None, ge=0, le=86400)
+    suspected_excavator_alarms: bool | None = None
 
 
 class MineOut(Out):
@@ -117,6 +123,9 @@ class MineOut(Out):
     cross_border_radius_m: float
     alarm_inertia: int | None
     alarm_min_dwell_s: float | None
+    suspected_excavator_alarms: bool = Field(
+        description="a truck hinted suspected_excavator is judged as an excavator"
+    )
     min_elevation_m: float | None = Field(description=f"the licence's floor, {_ELEV}")
     max_elevation_m: float | None = Field(description=f"the licence's ceiling, {_ELEV}")
     vertical_datum: str | None = Field(description="the licence's vertical datum, as given")

@@ -7,6 +7,7 @@ from typing import Any, Generic, Literal, TypeVar
 
 from pydantic import AliasChoices, BaseModel, ConfigDict, Field
 
+from app.api.physics_schemas import PLAUSIBILITY_DOC, PhysicsOut, PlausibilityName
 from app.rules.kinds import (
     AlarmKindName,
     AlarmStatusName,
@@ -111,6 +112,10 @@ class DetectionOut(Out):
     single_position: SinglePosition | None = None
     alarm_id: int | None
     zone_id: int | None
+    plausibility: PlausibilityName | None = Field(default=None, description=PLAUSIBILITY_DOC)
+    physics: PhysicsOut | None = Field(
+        default=None, description="the measured size and speed behind the verdict"
+    )
 
 
 class AlarmOut(Out):

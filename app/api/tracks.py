@@ -10,6 +10,7 @@ from pydantic import Field
 
 from app.api.deps import DB, Reader, get_settings
 from app.api.params import Bound, Id, Paging
+from app.api.physics_schemas import HINT_DOC, HintName
 from app.api.schemas import Out
 from app.services import site_tracks
 
@@ -47,6 +48,19 @@ class SiteTrackOut(Out):
     point_count: int
     member_tracks: list[MemberTrack]
     open_alarm_ids: list[int] = Field(description="its alarms whose status is open")
+    speed_mps: float | None = Field(
+        default=None,
+        description="ground speed, m/s, of the member camera track seen last (its "
+        "constant-acceleration Kalman filter on the located path)",
+    )
+    speed_sigma_mps: float | None = Field(default=None, description="1-sigma of speed_mps")
+    accel_mps2: float | None = Field(default=None, description="ground acceleration, m/s²")
+    accel_sigma_mps2: float | None = Field(default=None, description="1-sigma of accel_mps2")
+    speed_updates: int = Field(default=0, description="sightings the speed is estimated from")
+    hint: HintName | None = Field(default=None, description=HINT_DOC)
+    hint_since: datetime | None = Field(
+        default=None, description="capture time of the sighting that gave the hint"
+    )
 
 
 class SiteTrackPointOut(Out):

@@ -32,6 +32,10 @@ class Vocabulary(Out):
         description="why an episode ended, besides the kind of the alarming relation that followed"
     )
     incident_levels: list[Term] = Field(description="warning (near the boundary) or violation")
+    plausibility: list[Term] = Field(
+        description="the physics verdicts of a detection (only plausible ones raise alarms)"
+    )
+    hints: list[Term] = Field(description="re-labelling hints of a track, for the supervisor")
     event_types: list[str] = Field(description="live events (GET /events) and webhook events")
     webhook_events: list[str] = Field(description="what a webhook endpoint may subscribe to")
     live_events: list[str] = Field(description="what a live stream (GET /events) carries")

@@ -143,6 +143,7 @@ class EquipmentTemplate(Base):
     """A silhouette of a machine (grey PNG) the motion detector matches its blobs against."""
 
     __tablename__ = "equipment_templates"
+    __table_args__ = (UniqueConstraint("detection_id", "cls"),)
 
     id: Mapped[int] = mapped_column(primary_key=True)
     cls: Mapped[str] = mapped_column(String(40), index=True)

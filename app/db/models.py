@@ -8,6 +8,7 @@ from urllib.parse import urlsplit, urlunsplit
 
 from sqlalchemy import (
     JSON,
+    Boolean,
     Column,
     Date,
     Float,
@@ -19,6 +20,7 @@ from sqlalchemy import (
     Table,
     Text,
     UniqueConstraint,
+    false,
     text,
 )
 from sqlalchemy.orm import Mapped, mapped_column, relationship
@@ -188,6 +190,10 @@ class Mine(Base):
     # alarm rules for this mine; None = the global settings
     alarm_inertia: Mapped[int | None] = mapped_column(Integer)
     alarm_min_dwell_s: Mapped[float | None] = mapped_column(Float)
+    # a truck track hinted `suspected_excavator` is judged as an excavator by the alarm rule
+    suspected_excavator_alarms: Mapped[bool] = mapped_column(
+        Boolean, default=False, server_default=false()
+    )
     # the licence's elevation range (开采标高), metres in the DEM's vertical datum
     min_elevation_m: Mapped[float | None] = mapped_column(Float)
     max_elevation_m: Mapped[float | None] = mapped_column(Float)

@@ -114,6 +114,7 @@ def run_demo(
     three days ago, or (`stale_dem`) without it."""
     import uvicorn
 
+    from app.demo.distractors import script
     from app.demo.render import world_for
     from app.demo.scenario import CAMERAS
     from app.demo.simulator import CommandedHead, Simulator
@@ -190,6 +191,9 @@ def run_demo(
             towers=towers,
             drift=drift,
             drift_after_s=drift_after_s,
+            # birds, a person, rain, a car, cloud shadows, headlights: posted as a naive NVR
+            # reports them, shown greyed as implausible, no alarm (issue 21)
+            distractors=script(),
         )
         for k, patrol in enumerate(stored):
             sim.set_patrol(k, patrol)

@@ -12,6 +12,8 @@ from typing import Any
 import cv2
 import numpy as np
 
+from app.demo.distractor_draw import Shown, draw_distractors
+from app.demo.distractors import MAX_POSTED, Distractor
 from app.demo.render import View, World, background, draw, view
 from app.demo.scenario import CAMERAS, CameraSpec, Machine, Preset, machines
 from app.demo.towers import Tower
@@ -121,10 +123,21 @@ class SimCamera:
 def render(world: World, cam: SimCamera, fleet: list[Machine], t: float):  # type: ignore[no-untyped-def]
     """One frame at script time `t`: the picture, the view, the machines drawn, and
     whether the camera is slewing (a detector does not analyse a moving picture)."""
+    img, v, drawn, _, moving = render_with(world, cam, fleet, t, [])
+    return img, v, drawn, moving
+
+
+def render_with(  # type: ignore[no-untyped-def]
+    world: World, cam: SimCamera, fleet: list[Machine], t: float, extras: list[Distractor]
+):
+    """`render`, with the distractors `extras` drawn too: (picture, view, machines drawn,
+    distractors shown, slewing)."""
     v, bg, moving = cam.at(world, t)
     img = bg.copy()
     drawn = draw(world, v, img, [(m, *m.at(t)) for m in fleet])
-    return img, v, drawn, moving
+    k = CAMERAS.index(cam.spec) if cam.spec in CAMERAS else -1
+    shown: list[Shown] = draw_distractors(world, v, k, img, t, extras) if extras else []
+    return img, v, drawn, shown, moving
 
 
 class Simulator:
@@ -140,8 +153,12 @@ class Simulator:
         towers: list[Tower] | None = None,
         drift: tuple[float, float, float] = (0.0, 0.0, 0.0),
         drift_after_s: float = 0.0,
+        distractors: list[Distractor] | None = None,
     ) -> None:
         self.world = world
+        # drawn in every frame and posted as a naive NVR reports them (app/demo/distractors.py)
+        self.distractors = list(distractors or [])
+        self.truth: dict[str, str] = {}  # a distractor's NVR track id: what it truly is
         self.cams = [SimCamera(s, i) for s, i in zip(CAMERAS, camera_ids, strict=True)]
         self.towers = towers
         self.drift, self.drift_after_s = drift, drift_after_s
@@ -162,7 +179,9 @@ class Simulator:
         for k, cam in enumerate(self.cams):
             if any(self.drift) and t >= self.drift_after_s:
                 cam.pose_error = self.drift  # the head was knocked: it points off from now on
-            img, v, drawn, moving = render(self.world, cam, self.fleet, t)
+            img, v, drawn, shown, moving = render_with(
+                self.world, cam, self.fleet, t, self.distractors
+            )
             ptz: dict[str, object] = {
                 "pan": v.preset.pan,
                 "tilt": v.preset.tilt,
@@ -186,6 +205,16 @@ class Simulator:
                 for d in drawn
                 if not moving
             ]
+            for x in [] if moving else shown[:MAX_POSTED]:
+                self.truth[x.track_id] = x.cls
+                objects.append(
+                    {
+                        "class": x.reported,
+                        "confidence": x.confidence,
+                        "bbox": [round(c, 1) for c in x.bbox],
+                        "track_id": x.track_id,
+                    }
+                )
             ptz["moving"] = moving
             self.uplink.send(
                 Item(cam.camera_id, when.isoformat(), ptz, objects, jpg.tobytes())  # type: ignore[arg-type]
@@ -201,7 +230,7 @@ class Simulator:
         if self.t_wall is not None:
             t += (now - self.t_wall).total_seconds() * self.speed
         with self._live:  # the streams' threads render one at a time
-            img, v, _, _ = render(self.world, self.cams[k], self.fleet, t)
+            img, v, _, _, _ = render_with(self.world, self.cams[k], self.fleet, t, self.distractors)
         return img, now, {"pan": v.preset.pan, "tilt": v.preset.tilt, "zoom": v.preset.zoom}
 
     def look(self, k: int, ptz: dict[str, float], hold_s: float | None) -> None:

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 import cv2
 
+from app.detect.assist import outgoing
 from app.detect.sources import open_source
 from app.detect.uplink import Item, Uplink
 
@@ -38,7 +39,12 @@ class Options:
     ptz_track: tuple[dict[str, float], ...] = ()  # per video frame (JSON lines), last one holds
     weights: Path | None = None
     classes: tuple[str, ...] = ("excavator", "truck", "bulldozer")
-    motion_class: str = "excavator"
+    motion_class: str = "excavator"  # what motion blobs are called with classify=False
+    classify: bool = True  # motion: each blob's class from colour, shape, speed, templates
+    templates_dir: Path | None = None  # grey silhouettes `<class>_*.png`
+    server_templates: bool = True  # also the server's library (GET /api/v1/templates)
+    drop_unknown: bool = False  # motion blobs classified unknown are not sent
+    server_assist: bool = False  # learn the scale from the answers, drop metric noise
     queue_dir: Path | None = None
     start: datetime | None = None
     fps: float = 1.0
@@ -83,11 +89,20 @@ def parse_ptz(text: str | None, file: str | None) -> dict[str, float] | None:
     return None
 
 
-def _backend(o: Options):  # type: ignore[no-untyped-def]
+def _backend(o: Options, log: Log = print):  # type: ignore[no-untyped-def]
     if o.backend == "motion":
         from app.detect.motion import MotionDetector
 
-        return MotionDetector()
+        if not o.classify:
+            return MotionDetector()
+        from app.detect import templates
+        from app.detect.classify import BlobClassifier
+
+        server = (o.server, o.api_key) if o.server_templates else None
+        lib = templates.library(o.templates_dir, server, lambda m: log(m, file=sys.stderr))
+        if lib:
+            log(f"motion classifier: {len(lib)} templates", file=sys.stderr)
+        return MotionDetector(classifier=BlobClassifier(lib))
     from app.detect.onnx_backend import OnnxDetector
 
     if o.weights is None:
@@ -95,10 +110,16 @@ def _backend(o: Options):  # type: ignore[no-untyped-def]
     return OnnxDetector(o.weights, list(o.classes))
 
 
+def keeps_answers(source: str) -> bool:
+    """Whether the server's answers are kept (for --results): from a folder or a file,
+    not from a live stream (they would grow without end)."""
+    return Path(source).exists()
+
+
 def run(o: Options, log: Log = print, clock: Callable[[], float] = time.monotonic) -> Uplink:
     """Process the whole source; returns the uplink (its stats and what is still queued).
     `clock` times the settling after a move (--onvif)."""
-    det = _backend(o)
+    det = _backend(o, log)
     cam = None
     if o.onvif_url:
         from app.detect.onvif_ptz import OnvifPtz
@@ -112,7 +133,14 @@ def run(o: Options, log: Log = print, clock: Callable[[], float] = time.monotoni
             "fit one with POST /cameras/{id}/calibrations/ptz-mapping)",
             file=sys.stderr,
         )
-    up = Uplink(o.server, o.api_key, o.queue_dir, keep_results=True)
+    book = None
+    if o.server_assist:
+        from app.detect.assist import ScaleBook
+
+        book = ScaleBook(log)
+    on_answer = (lambda it, ans: book.learn(it.ptz, it.objects, ans)) if book else None
+    keep = keeps_answers(o.source)
+    up = Uplink(o.server, o.api_key, o.queue_dir, keep_results=keep, on_answer=on_answer)
     control = None
     if cam is not None and o.control:
         from app.detect.control import Channel, Controller
@@ -121,7 +149,7 @@ def run(o: Options, log: Log = print, clock: Callable[[], float] = time.monotoni
         control = Controller(channel, OnvifHead(cam), clock=clock, log=log).start()
     try:
         head = _Head(cam, o.settle_s, clock, log) if cam else None
-        _loop(o, det, up, head, control)
+        _loop(o, det, up, head, control, book)
     except KeyboardInterrupt:
         log("interrupted: delivering what is queued", file=sys.stderr)
     finally:
@@ -209,11 +237,20 @@ class _Head:
         }
 
 
-def _loop(o: Options, det: Any, up: Uplink, head: _Head | None = None, control: Any = None) -> None:
+def _loop(
+    o: Options,
+    det: Any,
+    up: Uplink,
+    head: _Head | None = None,
+    control: Any = None,
+    book: Any = None,
+) -> None:
     """Detect and send, frame by frame. With `head` (ONVIF), a frame taken while the head
     moves or settles gets no detections: it is posted flagged moving and the detector
     starts again. With `control`, the first settled frame after each commanded move is
-    posted (the server sees the new pose)."""
+    posted (the server sees the new pose). With `book` (--server-assist), blobs of a
+    metric size no machine has are not sent."""
+    timed = hasattr(det, "classifier")  # the motion backend times its tracks' speeds
     moved_at: float | None = None
     last_ptz: dict[str, Any] | None = None
     last_frame_at: datetime | None = None
@@ -236,16 +273,13 @@ def _loop(o: Options, det: Any, up: Uplink, head: _Head | None = None, control: 
         if control is not None and control.moved.is_set():
             control.moved.clear()
             moved_at = head.clock() if head is not None else None
-        found = [] if hold else det.detect(f.image)
-        objects = [
-            {
-                "class": b.cls or o.motion_class,
-                "bbox": [round(x, 2) for x in b.bbox],
-                "track_id": b.track_id,
-                **({"confidence": round(b.confidence, 3)} if b.confidence is not None else {}),
-            }
-            for b in found
-        ]
+        if hold:
+            found = []
+        elif timed:
+            found = det.detect(f.image, f.captured_at.timestamp())
+        else:
+            found = det.detect(f.image)
+        objects = outgoing(found, o.motion_class, o.drop_unknown, ptz, book, up.stats)
         jpeg = None
         still_due = (
             o.still_every_s > 0
@@ -293,7 +327,8 @@ def _drain(o: Options, up: Uplink, log) -> Uplink:  # type: ignore[no-untyped-de
     left = up.pending()
     log(
         f"{up.stats.read} frames read, {up.stats.sent} detections and "
-        f"{up.stats.frames} frames posted, {up.stats.rejected} refused, "
+        f"{up.stats.frames} frames posted, {up.stats.dropped} blobs not sent, "
+        f"{up.stats.rejected} refused, "
         f"{up.stats.retries} retries, {left} still queued"
         + (f" in {o.queue_dir}" if left and o.queue_dir else ""),
         file=sys.stderr,

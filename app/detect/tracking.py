@@ -10,7 +10,7 @@ import numpy as np
 @dataclass(frozen=True)
 class Box:
     """A detected object: pixel box [x1, y1, x2, y2], its track, and what a backend knows
-    of it (motion knows neither class nor confidence)."""
+    of it (motion: its classifier's class and confidence, or neither without one)."""
 
     bbox: tuple[float, float, float, float]
     track_id: str

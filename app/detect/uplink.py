@@ -8,6 +8,7 @@ import json
 import os
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,6 +41,7 @@ class Stats:
     frames: int = 0
     retries: int = 0
     rejected: int = 0
+    dropped: int = 0  # blobs the client did not send (noise by --server-assist, unknowns)
     results: list[dict[str, Any]] = field(default_factory=list)
 
 
@@ -54,6 +56,7 @@ class Uplink:
         timeout_s: float = 15.0,
         max_backoff_s: float = 60.0,
         keep_results: bool = False,
+        on_answer: Callable[[Item, list[dict[str, Any]]], None] | None = None,
     ) -> None:
         self.http = httpx.Client(
             base_url=base_url.rstrip("/"),
@@ -70,6 +73,7 @@ class Uplink:
         self.retry_at = 0.0
         self.stats = Stats()
         self.keep_results = keep_results
+        self.on_answer = on_answer  # called with each delivered item and its detections
         self.last_error = ""
 
     # the queue: files named by a time-ordered sequence number, written atomically
@@ -181,8 +185,11 @@ class Uplink:
             verdict = self._verdict(r, item)
             if verdict == "done":
                 self.stats.sent += len(item.objects)
+                answer = r.json().get("detections") or []
                 if self.keep_results:
-                    self.stats.results.extend(r.json()["detections"])
+                    self.stats.results.extend(answer)
+                if self.on_answer is not None:
+                    self.on_answer(item, answer)
                 self._drop(item)
             return verdict
         except httpx.TransportError as exc:

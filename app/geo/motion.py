@@ -10,9 +10,18 @@ from typing import Any
 import numpy as np
 
 JERK_PSD = 0.05  # m²/s⁵: white-noise jerk (machines change speed over some seconds)
-START_SPEED_SIGMA = 30.0  # m/s, before a second sighting
-START_ACCEL_SIGMA = 5.0  # m/s²
-RESTART_S = 120.0  # a gap this long: the filter starts again at the new sighting
+# before a second sighting: a site machine's speed (a car's 20 m/s is 4 sigma, still taken);
+# a first jump much faster than that is another object under the same id (a restart)
+START_SPEED_SIGMA = 5.0  # m/s
+START_ACCEL_SIGMA = 2.0  # m/s²
+# a gap this long: the filter starts again at the new sighting. Speed is judged on dense
+# paths only (detectors send a sighting every 0.2-2 s); across a longer gap (a patrol's next
+# visit, a machine behind a bench) which box is which machine is a guess
+RESTART_S = 10.0
+# a sighting this far off the prediction (squared Mahalanobis, ~5.5 sigma) is another object
+# under the same track id (a detector's id switch, a test's jump): start again from it
+# rather than carry a speed no machine has for the next minutes
+RESTART_CHI2 = 30.0
 
 
 @dataclass(frozen=True)
@@ -56,23 +65,29 @@ def summary(state: dict[str, Any]) -> Motion:
     return Motion(speed, s_sig, accel, a_sig, int(state["n"]))
 
 
+def _start(t_s: float, z: np.ndarray, r: np.ndarray) -> dict[str, Any]:
+    """A filter at its first sighting: position known, speed and acceleration not."""
+    x = np.array([z[0], z[1], 0.0, 0.0, 0.0, 0.0])
+    p = np.zeros((6, 6))
+    p[:2, :2] = r
+    p[2:4, 2:4] = np.eye(2) * START_SPEED_SIGMA**2
+    p[4:6, 4:6] = np.eye(2) * START_ACCEL_SIGMA**2
+    return {"t": t_s, "x": x.tolist(), "P": p.ravel().tolist(), "n": 1}
+
+
 def update(
     state: dict[str, Any] | None, t_s: float, east: float, north: float, cov: np.ndarray
 ) -> dict[str, Any]:
     """The filter state after a sighting at time `t_s` (s) and position with covariance
-    `cov` (2x2, m²); a first sighting, a gap over RESTART_S or time going back restarts it."""
+    `cov` (2x2, m²); a first sighting, a gap over RESTART_S, time going back or a sighting
+    RESTART_CHI2 off the prediction restarts it."""
     r = np.asarray(cov, float).reshape(2, 2)
     if not np.isfinite(r).all():
         r = np.eye(2) * 25.0
     z = np.array([east, north])
     dt = t_s - state["t"] if state else -1.0
     if state is None or dt < 0 or dt > RESTART_S:
-        x = np.array([east, north, 0.0, 0.0, 0.0, 0.0])
-        p = np.zeros((6, 6))
-        p[:2, :2] = r
-        p[2:4, 2:4] = np.eye(2) * START_SPEED_SIGMA**2
-        p[4:6, 4:6] = np.eye(2) * START_ACCEL_SIGMA**2
-        return {"t": t_s, "x": x.tolist(), "P": p.ravel().tolist(), "n": 1}
+        return _start(t_s, z, r)
     x, p = np.asarray(state["x"], float), np.asarray(state["P"], float).reshape(6, 6)
     if dt > 0:
         f, q = _transition(dt)
@@ -80,8 +95,12 @@ def update(
     h = np.zeros((2, 6))
     h[0, 0] = h[1, 1] = 1.0
     s = h @ p @ h.T + r
-    k = p @ h.T @ np.linalg.inv(s)
-    x = x + k @ (z - h @ x)
+    s_inv = np.linalg.inv(s)
+    y = z - h @ x
+    if float(y @ s_inv @ y) > RESTART_CHI2:
+        return _start(t_s, z, r)
+    k = p @ h.T @ s_inv
+    x = x + k @ y
     ikh = np.eye(6) - k @ h
     p = ikh @ p @ ikh.T + k @ r @ k.T  # Joseph form: stays symmetric positive
     return {"t": t_s, "x": x.tolist(), "P": p.ravel().tolist(), "n": int(state["n"]) + 1}

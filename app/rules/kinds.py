@@ -10,6 +10,8 @@ from __future__ import annotations
 from enum import StrEnum
 from typing import Any, Literal
 
+from app.rules.physics import SUSPECTED_EXCAVATOR, Plausibility
+
 
 class Relation(StrEnum):
     """How a detection relates to the licences and zones (DESIGN.md §6)."""
@@ -100,6 +102,7 @@ class EventType(StrEnum):
     CAMERA_RECOVERED = "camera.recovered"
     CAMERA_CHECKED = "camera.checked"
     TRACK_UPDATED = "track.updated"
+    TRACK_HINTED = "track.hinted"  # a track got a re-labelling hint (suspected_excavator)
 
 
 # the relations of a detection that raise an alarm (camera_fault comes from the camera checks)
@@ -140,6 +143,7 @@ LIVE_EVENTS: tuple[str, ...] = tuple(
         _E.CAMERA_FRAME,
         _E.CAMERA_CHECKED,
         _E.TRACK_UPDATED,
+        _E.TRACK_HINTED,
     )
 )
 
@@ -213,6 +217,12 @@ LABELS: dict[str, str] = {
     EndReason.MERGED: "merged into the alarm of the same machine seen by another camera",
     Level.WARNING: "warning",
     Level.VIOLATION: "violation",
+    Plausibility.PLAUSIBLE: "plausible",
+    Plausibility.TOO_SMALL: "too small for its class",
+    Plausibility.TOO_LARGE: "too large for its class",
+    Plausibility.TOO_FAST: "too fast for its class",
+    Plausibility.AIRBORNE: "airborne (sky behind the box)",
+    SUSPECTED_EXCAVATOR: "suspected excavator",
 }
 
 
@@ -229,6 +239,8 @@ def vocabulary() -> dict[str, Any]:
         "dispositions": terms(Disposition),
         "end_reasons": terms(EndReason),
         "incident_levels": terms(Level),
+        "plausibility": terms(Plausibility),
+        "hints": [{"value": SUSPECTED_EXCAVATOR, "label": LABELS[SUSPECTED_EXCAVATOR]}],
         "event_types": [m.value for m in EventType],
         "webhook_events": list(WEBHOOK_EVENTS),
         "live_events": list(LIVE_EVENTS),

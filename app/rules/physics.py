@@ -4,6 +4,8 @@ speed, the verdict of one detection, and the re-labelling hint of a track (pure)
 from __future__ import annotations
 
 import json
+import math
+import re
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any
@@ -20,6 +22,7 @@ class Plausibility(StrEnum):
 
 
 SUSPECTED_EXCAVATOR = "suspected_excavator"
+HINT_CLASSES = frozenset({"truck", "dump_truck"})  # the classes a suspected excavator hides in
 
 
 @dataclass(frozen=True)
@@ -42,12 +45,15 @@ PRIORS: dict[str, Prior] = {
     "drill": Prior((2.0, 12.0), (3.0, 15.0), 2.0),  # drill rigs: the mast stands up
     "person": Prior((0.3, 1.2), (1.0, 2.1), 4.0),
     "car": Prior((1.5, 5.5), (1.2, 2.2), 45.0),
+    # a blob a classifier could not name (pitwatch detect's motion backend): some ground
+    # object, not rain on the lens nor a speck
+    "unknown": Prior((0.5, 40.0), (0.3, 30.0), 70.0),
 }
+CLASS_NAME = re.compile(r"[a-z][a-z0-9_-]{0,39}")  # as POST /detections takes a class
 ANY_MAX_SPEED_MPS = 70.0  # no ground vehicle of a site: a class without a prior
 SLACK = 0.25  # a loose box, a machine half behind a bench: measured sizes 25 % off pass
 SIGMAS = 2.0  # a verdict needs the value this many sigmas past the limit
 MIN_SPEED_UPDATES = 4  # sightings before the speed is trusted
-STILL_MPS = 0.3  # a truck slower than this is standing (digging?)
 SUSPECT_AFTER_S = 600.0  # standing this long inside a licence: a suspected excavator
 
 
@@ -61,8 +67,20 @@ def priors_from(text: str | None) -> dict[str, Prior]:
     if not isinstance(raw, dict):
         raise ValueError("physics priors must be a JSON object of classes")
     for cls, p in raw.items():
+        if not CLASS_NAME.fullmatch(cls):
+            raise ValueError(
+                f"physics prior class {cls!r} is not a detection class ({CLASS_NAME.pattern})"
+            )
         if not isinstance(p, dict):
             raise ValueError(f"physics prior of {cls!r} must be an object")
+        for name, v in p.items():
+            vals = v if isinstance(v, list) else [v]
+            if name != "max_speed_mps" and not isinstance(v, list):
+                raise ValueError(f"physics prior {cls}.{name} must be a list [min, max]")
+            if any(isinstance(x, bool) or not isinstance(x, int | float) for x in vals) or not all(
+                math.isfinite(x) for x in vals
+            ):
+                raise ValueError(f"physics prior {cls}.{name} must be finite numbers")
         unknown = set(p) - {"across_m", "up_m", "max_speed_mps"}
         if unknown:
             raise ValueError(f"physics prior of {cls!r} has unknown fields {sorted(unknown)}")
@@ -97,11 +115,17 @@ def _beyond(value: float | None, sigma: float | None, lo: float, hi: float) -> i
     if value is None:
         return 0
     s = SIGMAS * (sigma or 0.0)
-    if value + s < lo * (1 - SLACK):
+    # far away a pixel is metres: the sigma may not excuse a speck of under half the limit
+    if value + min(s, lo * (1 - SLACK) / 2) < lo * (1 - SLACK):
         return -1
     if value - s > hi * (1 + SLACK):
         return 1
     return 0
+
+
+def _a(cls: str) -> str:
+    """'an excavator', 'a truck'."""
+    return f"an {cls}" if cls[:1].lower() in "aeiou" else f"a {cls}"
 
 
 def verdict(cls: str, m: Measured, priors: dict[str, Prior]) -> tuple[Plausibility, str | None]:
@@ -113,7 +137,7 @@ def verdict(cls: str, m: Measured, priors: dict[str, Prior]) -> tuple[Plausibili
     trusted = m.speed_mps is not None and m.speed_updates >= MIN_SPEED_UPDATES
     if trusted and _beyond(m.speed_mps, m.speed_sigma_mps, 0.0, top) > 0:
         return Plausibility.TOO_FAST, (
-            f"{m.speed_mps:.1f} ± {m.speed_sigma_mps or 0:.1f} m/s, a {cls} does at most "
+            f"{m.speed_mps:.1f} ± {m.speed_sigma_mps or 0:.1f} m/s, {_a(cls)} does at most "
             f"{top:g} m/s"
         )
     if p is None:
@@ -127,7 +151,7 @@ def verdict(cls: str, m: Measured, priors: dict[str, Prior]) -> tuple[Plausibili
         if side:
             kind = Plausibility.TOO_LARGE if side > 0 else Plausibility.TOO_SMALL
             return kind, (
-                f"{value:.1f} ± {m.size_sigma_m or 0:.1f} m {word}, a {cls} is {lo:g}-{hi:g} m"
+                f"{value:.1f} ± {m.size_sigma_m or 0:.1f} m {word}, {_a(cls)} is {lo:g}-{hi:g} m"
             )
     return Plausibility.PLAUSIBLE, None
 
@@ -150,12 +174,8 @@ def measured_json(m: Measured, accel: tuple[float, float] | None) -> dict[str, A
     }
 
 
-def hint(
-    cls: str, speed_mps: float | None, still_since_s: float | None, now_s: float, in_licence: bool
-) -> str | None:
+def hint(cls: str, still_since_s: float | None, now_s: float, in_licence: bool) -> str | None:
     """`suspected_excavator` for a truck standing SUSPECT_AFTER_S inside a licence."""
-    if cls not in ("truck", "dump_truck") or not in_licence or still_since_s is None:
-        return None
-    if speed_mps is None or speed_mps > STILL_MPS:
+    if cls not in HINT_CLASSES or not in_licence or still_since_s is None:
         return None
     return SUSPECTED_EXCAVATOR if now_s - still_since_s >= SUSPECT_AFTER_S else None

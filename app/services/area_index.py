@@ -103,7 +103,12 @@ def _prepare(site: Site, key: tuple[Any, ...], gj: dict[str, Any], **kw: Any) ->
 
 
 _MINE_COLS = ("valid_from", "valid_to", "warning_band_m", "cross_border_radius_m")
-_RULE_COLS = ("alarm_inertia", "alarm_min_dwell_s", *elevations.MINE_COLUMNS)
+_RULE_COLS = (
+    "alarm_inertia",
+    "alarm_min_dwell_s",
+    "suspected_excavator_alarms",
+    *elevations.MINE_COLUMNS,
+)
 
 
 def part_ranges(row: dict[str, Any]) -> tuple[tuple[Rings, elevations.Range], ...]:
@@ -124,6 +129,12 @@ def mine_rules(
     """Each mine's own (alarm_inertia, alarm_min_dwell_s), from the cached mine table."""
     rows = _table(session, Mine, "licensed_area", _MINE_COLS + _RULE_COLS, gen).rows
     return {i: (r["alarm_inertia"], r["alarm_min_dwell_s"]) for i, r in rows.items()}
+
+
+def excavator_hint_mines(session: Session, gen: tuple[Any, ...] | None = None) -> frozenset[int]:
+    """The mines whose rule judges a suspected-excavator truck as an excavator (cached)."""
+    rows = _table(session, Mine, "licensed_area", _MINE_COLS + _RULE_COLS, gen).rows
+    return frozenset(i for i, r in rows.items() if r["suspected_excavator_alarms"])
 
 
 def areas_near(

@@ -153,8 +153,9 @@ def list_detections(
     since: datetime | None,
     cursor: str | None,
     limit: int,
+    plausibility: frozenset[str] | None = None,
 ) -> tuple[list[Detection], str | None]:
-    """Stored detections, newest first, filtered."""
+    """Stored detections, newest first, filtered (`plausibility`: these verdicts only)."""
     stmt = select(Detection)
     if camera_id is not None:
         stmt = stmt.where(Detection.camera_id == camera_id)
@@ -162,4 +163,6 @@ def list_detections(
         stmt = stmt.where(Detection.relation == relation)
     if since is not None:
         stmt = stmt.where(Detection.captured_at >= since)
+    if plausibility is not None:
+        stmt = stmt.where(Detection.plausibility.in_(sorted(plausibility)))
     return paginate(session, stmt, Detection.id, cursor, limit, descending=True)

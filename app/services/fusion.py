@@ -25,7 +25,7 @@ from datetime import datetime, timedelta
 from typing import Any
 
 import numpy as np
-from sqlalchemy import select
+from sqlalchemy import or_, select
 from sqlalchemy.orm import Session
 
 from app.db.detection_models import Detection, SiteTrack, SiteTrackPoint, Track
@@ -43,6 +43,7 @@ from app.geo.triangulate import (
     triangulate,
 )
 from app.rules.kinds import DetectionStatus
+from app.rules.physics import Plausibility
 from app.services.site_membership import FUSED, cov_of, leads, site_tracks
 from app.services.views import View, view
 
@@ -113,6 +114,11 @@ def _candidates(
             Detection.captured_at <= t + skew,
             Detection.cls.in_(sorted(classes)),
             Detection.track_id.is_not(None),
+            # a sighting judged no machine (a bird's ray, a box too large) fuses with nothing
+            or_(
+                Detection.plausibility.is_(None),
+                Detection.plausibility == Plausibility.PLAUSIBLE.value,
+            ),
         )
         .order_by(Detection.captured_at.desc(), Detection.id.desc())
         .limit(2000)

@@ -21,11 +21,11 @@ from app.geo.georef import Located, locate
 from app.rules.episodes import Settings as EpisodeSettings
 from app.rules.incidents import Settings as IncidentSettings
 from app.rules.kinds import DetectionStatus, EventType, Relation
-from app.rules.physics import PRIORS, Prior, priors_from
+from app.rules.physics import HINT_CLASSES, PRIORS, Prior, priors_from
 from app.rules.relations import Verdict, classify
-from app.services import events, idempotency, physics, terrain
+from app.services import events, hints, idempotency, physics, terrain
 from app.services.alarm_rules import TRACK_FIELDS, Rules, RuleState, apply, end_stale, seen_by
-from app.services.area_index import areas_near, mine_rules
+from app.services.area_index import areas_near, excavator_hint_mines, mine_rules
 from app.services.camera_cache import CameraState, camera_state
 from app.services.detections import DetRow, insert_rows
 from app.services.frames import nearest_frame
@@ -236,9 +236,11 @@ def _classify(
     t: datetime,
     cfg: IngestConfig,
     sigma_z: np.ndarray | None = None,
+    also_mining: frozenset[str] = frozenset(),
 ) -> list[Verdict | None]:
     """The relation of each located object to the licences and zones near it (`sigma_z`:
-    each object's vertical 1-sigma, the terrain's when not given)."""
+    each object's vertical 1-sigma, the terrain's when not given; `also_mining`: classes
+    judged as mining equipment besides the configured ones)."""
     out: list[Verdict | None] = [None] * len(objs)
     idx = np.flatnonzero([s == "located" for s in loc.status])
     if idx.size == 0:
@@ -256,7 +258,7 @@ def _classify(
         t.date(),
         licences,
         zones,
-        cfg.mining_classes,
+        cfg.mining_classes | also_mining,
         height=loc.height[idx],  # the DEM hit's height: its vertical sigma is the DEM's
         sigma_z=np.full(idx.size, v.sigmas.dem_m) if sigma_z is None else sigma_z[idx],
     )
@@ -329,6 +331,12 @@ def _apply_rules(
             if track is None or lead is None:
                 continue
             if gate and not physics.raises_alarms(det.plausibility):
+                # the lead's own camera sees no machine: its streak starts again (as after an
+                # uncertain one), so a car's first plausible sightings on two cameras do not
+                # add up to an alarm; a partner camera's bad box (a machine half behind a
+                # bench) does not break the lead's streak
+                if lead is track:
+                    lead.streak_key, lead.streak_count, lead.streak_started_at = None, 0, None
                 continue
             if lead is not track:
                 seen_by(track, det)
@@ -398,12 +406,19 @@ def ingest(
     for i, why_not in enumerate(fusion.contradicted):
         if why_not is not None and verdicts[i] is not None:
             verdicts[i] = Verdict(Relation.UNCERTAIN.value, reason=why_not)
+    probe = (  # where trucks stand, as if mining equipment: the suspected-excavator hint
+        _classify(session, st, v, floc, objs, t, cfg, sz, HINT_CLASSES)
+        if v and floc and hints.wanted(objs, cfg.mining_classes)
+        else None
+    )
+    opted = excavator_hint_mines(session, st.mines_gen) if probe else frozenset()
+    verdicts, inside = hints.relabel(verdicts, probe, tracks, opted)
     dets = [
         _detection(cam.id, frame_id, t, body["ptz"], o, uv[i], floc, i, why, verdicts[i], tracks[i])
         for i, o in enumerate(objs)
     ]
     _mark_fused(dets, fusion, loc)
-    inside = [vd is not None and vd.relation == Relation.INSIDE for vd in verdicts]
+    hinted = hints.before(tracks)
     judged = physics.judge(
         v.model if v else None,
         objs,
@@ -415,15 +430,18 @@ def ingest(
         t,
         cfg.priors,
         v.sigmas.pixel_px if v else 1.0,
+        v.site if v else None,
     )
     for det, j in zip(dets, judged, strict=True):
         det.plausibility = j.plausibility
         det.physics = {**j.physics, "reason": j.reason} if j.physics is not None else None
+    hints.annotate(tracks, dets)
     state = RuleState(session, fusion.leads, cfg.rules, mine_rules(session, st.mines_gen), episodes)
     _apply_rules(session, state, dets, tracks, fusion, cfg.physics_gate)
     session.flush()  # new alarms and the tracks, before the rows that name them
     insert_rows(session, dets)  # one statement, ids included
     state.announce()
+    hints.announce(session, hinted, tracks, dets)
     record_points(session, fusion.site_tracks, fusion.fused, dets)
     out = [_item(i, d) for i, d in enumerate(dets)]
     for item in out:

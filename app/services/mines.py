@@ -26,6 +26,7 @@ MINE_FIELDS = (
     "cross_border_radius_m",
     "alarm_inertia",
     "alarm_min_dwell_s",
+    "suspected_excavator_alarms",
 )
 
 

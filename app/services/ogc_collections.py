@@ -79,7 +79,7 @@ def mine_properties(m: Mine) -> dict[str, Any]:
         "licence_valid_today": licence_valid_today(m),
         "crs": m.source_crs,
         "datum_transformation": m.datum_transformation,
-        **{k: getattr(m, k) for k in (*rest, "alarm_min_dwell_s")},
+        **{k: getattr(m, k) for k in (*rest, "alarm_min_dwell_s", "suspected_excavator_alarms")},
         **mine_elevations.answer(m),
         "created_at": _iso(m.created_at),
         "updated_at": _iso(m.updated_at),
@@ -200,7 +200,10 @@ DETECTION_FIELDS = (
     "alarm_id",
     "site_track_id",
     "position_source",
+    "plausibility",
 )
+# the physics' measured values, flat (GIS clients read no nested objects)
+PHYSICS_FIELDS = ("width_m", "height_m", "speed_mps", "reason", "hint")
 
 
 def _recent(settings: Settings) -> list[Any]:
@@ -213,6 +216,8 @@ def _detection(d: Detection) -> Item:
     props = {"class": d.cls, "captured_at": _iso(d.captured_at)}
     props |= {k: getattr(d, k) for k in DETECTION_FIELDS}
     props["boundary_distance_m"] = d.distance_m
+    phys = d.physics if isinstance(d.physics, dict) else {}
+    props |= {f"physics_{k}": phys.get(k) for k in PHYSICS_FIELDS}
     return Item(d.id, _point(d.longitude, d.latitude), props, d.captured_at, d.captured_at)
 
 

@@ -22,6 +22,7 @@ from app.db.pagination import paginate
 from app.errors import NotFoundError
 from app.geo.georef import ellipse_of
 from app.rules.kinds import AlarmStatus
+from app.services.track_motion import motion_facts
 
 RECENT_S = 600.0  # a list without `since` (nor `active`) covers the last 10 minutes
 POINTS_MAX = 10_000  # points of one answer at most
@@ -69,6 +70,7 @@ def _facts(session: Session, rows: list[SiteTrack]) -> list[dict[str, Any]]:
     point by capture time (three queries however many)."""
     ids = [r.id for r in rows]
     members: dict[int, list[dict[str, Any]]] = {i: [] for i in ids}
+    rows_of: dict[int, list[Track]] = {i: [] for i in ids}
     alarms: dict[int, list[int]] = {i: [] for i in ids}
     sigma: dict[int, float | None] = {}
     if ids:
@@ -78,6 +80,7 @@ def _facts(session: Session, rows: list[SiteTrack]) -> list[dict[str, Any]]:
             members[tr.site_track_id].append(  # type: ignore[index]
                 {"id": tr.id, "camera_id": tr.camera_id, "client_track_id": tr.client_track_id}
             )
+            rows_of[tr.site_track_id].append(tr)  # type: ignore[index]
         for aid, sid in session.execute(
             select(Alarm.id, Alarm.site_track_id)
             .where(Alarm.site_track_id.in_(ids), Alarm.status == AlarmStatus.OPEN.value)
@@ -115,6 +118,7 @@ def _facts(session: Session, rows: list[SiteTrack]) -> list[dict[str, Any]]:
             "point_count": r.point_count or 0,
             "member_tracks": members[r.id],
             "open_alarm_ids": alarms[r.id],
+            **motion_facts(rows_of[r.id]),
         }
         for r in rows
     ]

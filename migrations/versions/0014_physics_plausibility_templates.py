@@ -33,6 +33,16 @@ def upgrade() -> None:
             sa.Column("hint_since", app.db.base.UTCDateTime(timezone=True), nullable=True)
         )
 
+    with op.batch_alter_table("mines", schema=None) as batch_op:
+        batch_op.add_column(
+            sa.Column(
+                "suspected_excavator_alarms",
+                sa.Boolean(),
+                server_default=sa.false(),
+                nullable=False,
+            )
+        )
+
     op.create_table(
         "equipment_templates",
         sa.Column("id", sa.Integer(), nullable=False),
@@ -50,6 +60,9 @@ def upgrade() -> None:
             ondelete="SET NULL",
         ),
         sa.PrimaryKeyConstraint("id", name=op.f("pk_equipment_templates")),
+        sa.UniqueConstraint(
+            "detection_id", "cls", name=op.f("uq_equipment_templates_detection_id")
+        ),
     )
     with op.batch_alter_table("equipment_templates", schema=None) as batch_op:
         batch_op.create_index(batch_op.f("ix_equipment_templates_cls"), ["cls"], unique=False)
@@ -59,6 +72,9 @@ def downgrade() -> None:
     with op.batch_alter_table("equipment_templates", schema=None) as batch_op:
         batch_op.drop_index(batch_op.f("ix_equipment_templates_cls"))
     op.drop_table("equipment_templates")
+
+    with op.batch_alter_table("mines", schema=None) as batch_op:
+        batch_op.drop_column("suspected_excavator_alarms")
 
     with op.batch_alter_table("tracks", schema=None) as batch_op:
         batch_op.drop_column("hint_since")

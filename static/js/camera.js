@@ -21,6 +21,7 @@ import { markGrid, showGrid, stopGrid } from "./grid.js";
 import { showPose } from "./pose.js";
 import { showPatrol } from "./patrol.js";
 import { liveShows, stopLive, syncLive } from "./live.js";
+import { implausible, implausibleTooltip, measuredText, showImplausible, verdictLabel } from "./physics.js";
 
 // Drawing. Everything is drawn in frame pixels; `k` scales line widths and text for a
 // picture shown much smaller than its frame (a grid cell, a phone), see scaleFor.
@@ -33,19 +34,31 @@ export function scaleFor(canvas, width) {
   return Math.min(8, Math.max(1, (0.7 * width) / shown));
 }
 
+// a box's label: class and relation with the distance to the licence edge; for an
+// implausible detection (drawn greyed) class, verdict and what was measured
+export function boxText(d) {
+  if (implausible(d)) return [className(d.class), verdictLabel(d.plausibility), measuredText(d)].filter(Boolean).join(" ");
+  const b = d.boundary_distance_m ?? d.distance_m; // signed distance to the licence edge
+  const dist = b == null ? "" : ` ${t("camera.box_distance", { n: `${b > 0 ? "+" : ""}${Math.round(b)}` })}`;
+  return `${className(d.class)} ${label(d.relation)}${dist}`;
+}
+
 export function drawDetections(ctx, dets, k = 1) {
-  // boxes of the detections sent with (or near) this frame, coloured by relation
-  ctx.setLineDash([]);
+  // boxes of the detections sent with (or near) this frame, coloured by relation; an
+  // implausible one (physics, issue 21: no alarm) grey, dashed and faint
   ctx.font = `${Math.round(18 * k)}px system-ui`;
   for (const d of dets) {
     const [x1, y1, x2, y2] = d.bbox;
-    const c = relationColour(d.relation);
+    const grey = implausible(d);
+    const c = grey ? colour("implausible") : relationColour(d.relation);
+    ctx.save();
+    ctx.globalAlpha = grey ? 0.65 : 1;
+    ctx.setLineDash(grey ? [6 * k, 4 * k] : []);
     ctx.strokeStyle = c;
     ctx.lineWidth = 2 * k;
     ctx.strokeRect(x1, y1, x2 - x1, y2 - y1);
-    const b = d.boundary_distance_m ?? d.distance_m; // signed distance to the licence edge
-    const dist = b == null ? "" : ` ${t("camera.box_distance", { n: `${b > 0 ? "+" : ""}${Math.round(b)}` })}`;
-    const text = `${className(d.class)} ${label(d.relation)}${dist}`;
+    ctx.setLineDash([]);
+    const text = boxText(d);
     // above the box, moved left (or below it) where it would leave the picture
     const w = ctx.measureText(text).width + 8 * k;
     const lx = Math.max(0, Math.min(x1, ctx.canvas.width - w));
@@ -53,7 +66,9 @@ export function drawDetections(ctx, dets, k = 1) {
     ctx.fillStyle = colour("label-bg");
     ctx.fillRect(lx, ly, w, 20 * k);
     ctx.fillStyle = c;
+    ctx.globalAlpha = grey ? 0.9 : 1; // a faint box, but its words legible
     ctx.fillText(text, lx + 4 * k, ly + 15 * k);
+    ctx.restore();
   }
 }
 
@@ -252,7 +267,8 @@ export function drawFrame(canvas, { id, f, ov, dets, mark: m }, k = 1) {
   if (m) drawMark(ctx, m, k);
   canvas.dataset.cameraId = String(id);
   canvas.dataset.frameId = f.frame_id;
-  canvas.dataset.boxes = JSON.stringify(dets.map((d) => ({ id: d.id, camera_id: d.camera_id, bbox: d.bbox })));
+  canvas.dataset.boxes = JSON.stringify(dets.map((d) => ({ id: d.id, camera_id: d.camera_id, bbox: d.bbox,
+    ...(implausible(d) ? { plausibility: d.plausibility, greyed: true, label: boxText(d) } : {}) })));
   if (m) canvas.dataset.mark = JSON.stringify({ u: m.u, v: m.v, hidden: m.hidden });
   else delete canvas.dataset.mark;
 }
@@ -295,6 +311,8 @@ function caption() {
   return c;
 }
 
+let shownDets = []; // the detections drawn on the single view's picture (for its tooltip)
+
 function drawPicture(state, picture) {
   // the new frame and everything on it, in one synchronous go
   const { id, f, pic } = picture;
@@ -304,6 +322,8 @@ function drawPicture(state, picture) {
   document.getElementById("cam-img").replaceWith(pic);
   const canvas = document.getElementById("cam-canvas");
   drawFrame(canvas, picture, scaleFor(canvas, f.width));
+  shownDets = picture.dets;
+  showImplausible(picture.dets);
   const name = state.cameras.get(id)?.name ?? `#${id}`;
   const cap = caption();
   cap.dataset.capturedAt = f.captured_at;
@@ -323,6 +343,9 @@ function blank(state) {
   document.getElementById("cam-img").removeAttribute("src");
   canvas.width = 0;
   for (const k of ["cameraId", "frameId", "boxes", "mark"]) delete canvas.dataset[k];
+  shownDets = [];
+  canvas.title = "";
+  showImplausible([]);
   caption().hidden = true;
   document.getElementById("cam-view").classList.remove("cam-switching");
   view.shown = null;
@@ -461,6 +484,7 @@ function clickable(state) {
   // a click on the picture is located with the camera and PTZ of the picture on screen
   const canvas = document.getElementById("cam-canvas");
   if (canvas.onclick) return;
+  implausibleTooltip(canvas, () => ({ frame: view.shown?.frame, dets: shownDets }));
   canvas.onclick = async (ev) => {
     const shown = view.shown;
     if (!shown) return;

@@ -5,6 +5,7 @@
 // evidence frame above is the alarm's own camera).
 import { el, when } from "./dom.js";
 import { t } from "./i18n.js";
+import { templateButton } from "./templatebutton.js";
 
 function box() {
   let section = document.getElementById("detail-cameras");
@@ -15,7 +16,7 @@ function box() {
   return section;
 }
 
-function figure(alarmId, c) {
+function figure(alarmId, c, classes) {
   const name = c.camera_name ?? `#${c.camera_id}`;
   const caption = el("figcaption", {}, el("strong", {}, name),
     c.own ? el("span", { class: "muted" }, ` \u00b7 ${t("detail.camera_own")}`) : "",
@@ -29,6 +30,9 @@ function figure(alarmId, c) {
     "data-camera": c.camera_id,
   });
   img.addEventListener("error", () => img.parentElement?.replaceWith(el("p", { class: "none muted" }, t("detail.camera_no_frame"))), { once: true });
+  // "add to templates" for the detection drawn on it (issue 21; its class, else the server's)
+  const add = templateButton(c.detection_id, classes.get(c.detection_id));
+  if (add) caption.append(" ", add);
   return el("figure", attrs, el("a", { href: c.url, target: "_blank", rel: "noopener" }, img), caption);
 }
 
@@ -40,9 +44,10 @@ export function showCameraEvidence(d) {
     section.replaceChildren();
     return;
   }
+  const classes = new Map((d.detections ?? []).map((x) => [x.id, x.class]));
   section.replaceChildren(
     el("h3", {}, t("detail.cameras_title", { n: views.length })),
-    el("div", { class: "camera-evidence-grid" }, ...views.map((c) => figure(d.alarm.id, c))),
+    el("div", { class: "camera-evidence-grid" }, ...views.map((c) => figure(d.alarm.id, c, classes))),
   );
 }
 

@@ -19,6 +19,7 @@ import { label, terms } from "./vocab.js";
 import { healthOf, healthSummary } from "./camhealth.js";
 import { cameraList, showCameraEvidence } from "./cameraevidence.js";
 import { elevationNote, elevationText } from "./elevation.js";
+import { templateButton } from "./templatebutton.js";
 
 let mini; // the Leaflet map, made once
 const layers = {}; // base (hillshade), shapes (licences, zones), alarm (position, track), step
@@ -166,6 +167,11 @@ function showEvidence(d) {
   } else {
     crop.removeAttribute("src");
   }
+  // "add to templates": the machine's silhouette for the motion detector (issue 21)
+  fig.querySelector(".tpl")?.remove();
+  const opening = (d.detections ?? []).find((x) => x.id === d.evidence_crop?.detection_id);
+  const add = d.evidence_crop ? templateButton(d.evidence_crop.detection_id, opening?.class) : null;
+  if (add) fig.append(add);
 }
 
 // ---- facts ---------------------------------------------------------------------------

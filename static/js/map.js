@@ -14,6 +14,7 @@ import { colour, hasRelationColour, relationColour } from "./palette.js";
 import { className, label, terms } from "./vocab.js";
 import { STATES, healthOf, healthSummary, onHealth, reasonsText, startHealth, stateText } from "./camhealth.js";
 import { initDrape } from "./drape.js";
+import { implausible, reasonText } from "./physics.js";
 import { initSiteTracks } from "./sitetracks.js";
 import { elevationNote, elevationText } from "./elevation.js";
 import { volumesButton } from "./volumes.js";
@@ -319,11 +320,16 @@ export async function refreshDetections() {
   layers.detections.clearLayers();
   for (const d of dets) {
     if (d.latitude == null) continue;
+    // an implausible detection (physics, issue 21: no alarm) greyed, its verdict in the tip
+    const grey = implausible(d);
     L.circleMarker([d.latitude, d.longitude], {
-      radius: 4, weight: 1, color: colour("detection-outline"), fillColor: relationColour(d.relation),
-      fillOpacity: 0.9, className: "det-marker",
+      radius: 4, weight: 1, color: colour("detection-outline"),
+      fillColor: grey ? colour("implausible") : relationColour(d.relation),
+      fillOpacity: grey ? 0.45 : 0.9, dashArray: grey ? "2 2" : null,
+      className: grey ? "det-marker det-implausible" : "det-marker",
     }).bindTooltip(() => el("span", { title: when(d.captured_at) },
-      t("map.detection_tip", { cls: className(d.class), relation: label(d.relation), at: whenShort(d.captured_at) })))
+      t("map.detection_tip", { cls: className(d.class), relation: label(d.relation), at: whenShort(d.captured_at) }),
+      grey ? ` \u00b7 ${reasonText(d)}` : ""))
       .addTo(layers.detections);
   }
 }

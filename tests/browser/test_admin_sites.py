@@ -27,11 +27,13 @@ def _watch(page) -> list[str]:  # type: ignore[no-untyped-def]
     """Collect console errors and uncaught exceptions of a page."""
     errors: list[str] = []
     page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+
     # a server error names its URL (the console's "Failed to load resource" does not)
-    page.on(
-        "response",
-        lambda r: errors.append(f"{r.status} {r.request.method} {r.url}") if r.status >= 500 else None,
-    )
+    def failed(r) -> None:  # type: ignore[no-untyped-def]
+        if r.status >= 500:
+            errors.append(f"{r.status} {r.request.method} {r.url}")
+
+    page.on("response", failed)
     page.on("pageerror", lambda e: errors.append(str(e)))
     page.on("dialog", lambda d: d.accept())
     return errors
