@@ -255,20 +255,6 @@ class Settings(BaseSettings):
         default=600.0, gt=0, description="a machine unseen this long leaves Home Assistant"
     )
 
-    @field_validator("physics_priors")
-    @classmethod
-    def _priors_parse(cls, v: str | None) -> str | None:
-        """Valid JSON priors (checked at start, not at the first detection)."""
-        if v is not None and v.strip():
-            from app.rules.physics import priors_from
-
-            try:
-                priors_from(v)
-            except (ValueError, TypeError) as exc:  # json.JSONDecodeError is a ValueError
-                raise ValueError(f"PITWATCH_PHYSICS_PRIORS: {exc}") from None
-            return v
-        return None
-
     @field_validator("mqtt_url")
     @classmethod
     def _mqtt_url_parses(cls, v: SecretStr | None) -> SecretStr | None:

@@ -50,6 +50,7 @@ from app.api.limits import BodyLimitMiddleware
 from app.config import Settings, get_settings
 from app.db.engine import make_engine, make_session_factory
 from app.db.ready import DatabaseProbe
+from app.rules.physics import priors_from
 from app.services import channels, dem_files, events, log_redact, outbox
 from app.services.checker import start_checker
 from app.services.delivery import start_worker
@@ -61,6 +62,10 @@ STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 def create_app(settings: Settings | None = None) -> FastAPI:
     """Build the app for these settings (the environment's by default)."""
     settings = settings or get_settings()
+    try:  # checked at start, not at the first detection
+        priors_from(settings.physics_priors)
+    except (ValueError, TypeError) as exc:  # json.JSONDecodeError is a ValueError
+        raise ValueError(f"PITWATCH_PHYSICS_PRIORS: {exc}") from None
     engine = make_engine(settings.resolved_database_url())
 
     @asynccontextmanager

@@ -10,7 +10,7 @@ from fastapi.responses import JSONResponse
 from pydantic import Field
 
 from app.api.deps import DB, Ingestor, Reader, get_settings
-from app.api.params import Bound, DbId, IdQ, IngestPtz, Instant, Paging
+from app.api.params import CLASS_PATTERN, Bound, DbId, IdQ, IngestPtz, Instant, Paging
 from app.api.physics_schemas import (
     IMPLAUSIBLE,
     PLAUSIBILITY_DOC,
@@ -38,7 +38,6 @@ from app.services.retry import with_retries
 
 router = APIRouter(tags=["ingest"])
 Px = Annotated[float, Field(ge=-1e5, le=1e5)]
-CLASS_PATTERN = r"^[a-z][a-z0-9_-]{0,39}$"
 
 
 class ObjectIn(In):

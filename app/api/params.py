@@ -247,3 +247,6 @@ class UndoIn(In):
     """An undo of a resolution."""
 
     note: Note = Field(default="", max_length=4000)
+
+
+CLASS_PATTERN = r"^[a-z][a-z0-9_-]{0,39}$"  # a detection class, e.g. excavator

@@ -9,8 +9,7 @@ from fastapi import APIRouter, Depends, Query, Response
 from pydantic import Field
 
 from app.api.deps import DB, Operator, Reader, get_settings
-from app.api.detections import CLASS_PATTERN
-from app.api.params import DbId, Id, Paging
+from app.api.params import CLASS_PATTERN, DbId, Id, Paging
 from app.api.schemas import In, ListOf, Out
 from app.config import Settings
 from app.services import templates as tpl

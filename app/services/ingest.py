@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
+from functools import cache
 from typing import Any
 
 import numpy as np
@@ -34,6 +35,12 @@ from app.services.ptz import native as native_ptz
 from app.services.site_membership import FUSED, SINGLE, record_points
 from app.services.tracks import Gates, Want, resolve_tracks
 from app.services.views import View, view_of
+
+
+@cache
+def _priors(text: str | None) -> dict[str, Prior]:
+    """The class priors of a PITWATCH_PHYSICS_PRIORS value (parsed once; checked at start)."""
+    return priors_from(text)
 
 
 @dataclass(frozen=True)
@@ -68,7 +75,7 @@ class IngestConfig:
                 speed_mps=s.fusion_speed_mps,
                 terrain_change_m=s.fusion_terrain_change_m,
             ),
-            priors_from(s.physics_priors),
+            _priors(s.physics_priors),
             s.physics_gate,
         )
 

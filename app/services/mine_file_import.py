@@ -16,6 +16,7 @@ from typing import Any
 import shapely.geometry
 from sqlalchemy.orm import Session
 
+from app.db.engine import write_lock
 from app.db.models import Mine
 from app.errors import InvalidError
 from app.services import import_elevations as elev
@@ -174,6 +175,7 @@ def import_upload(
     records, info = _records(data, filename, opts)
     if not opts.dry_run:
         return store_records(session, records, opts.on_conflict, actor, datum), info
+    write_lock(session)  # a dry run reads, then writes in its savepoint: not beside an import
     savepoint = session.begin_nested()
     try:
         done = store_records(session, records, opts.on_conflict, actor, datum)

@@ -173,8 +173,20 @@ function reset() {
   card.classList.remove("import-wide");
 }
 
+// a preview asked for by a changed option waits a moment: clicking 导入 right after an edit
+// (the edit's change event fires as the field loses focus to the button) imports without
+// also previewing, so the two never race for the database
+let pending = null;
+function previewSoon() {
+  clearTimeout(pending);
+  pending = setTimeout(() => { pending = null; preview(); }, 300);
+}
+
 async function importFile() {
   const r = document.getElementById("import-result");
+  clearTimeout(pending);
+  pending = null;
+  ++seq; // a preview still on its way is no longer what is on screen
   try {
     const j = await post(shown ? mappingOf(true) : mappingOf(false));
     clearErrors();
@@ -195,6 +207,6 @@ export function initImport(form) {
   form.querySelector("input[name=file]").addEventListener("change", () => { reset(); clearErrors(); document.getElementById("import-result").textContent = ""; });
   // a changed reading option previews again once a preview (or its refusal) is on screen
   for (const name of ["encoding", "crs", "xy_order", "towgs84", "site_transformation"]) {
-    form.querySelector(`[name=${name}]`)?.addEventListener("change", () => { if (shown || form.querySelector(".error")) preview(); });
+    form.querySelector(`[name=${name}]`)?.addEventListener("change", () => { if (shown || form.querySelector(".error")) previewSoon(); });
   }
 }
