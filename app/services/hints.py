@@ -33,8 +33,8 @@ IN_LICENCE = frozenset(
     )
 )
 AS_EXCAVATOR = (
-    "a truck standing inside the licence for 10 minutes (suspected_excavator), judged as "
-    "an excavator by the mine's rule"
+    "a truck standing for 10 minutes where it could be digging (suspected_excavator), "
+    "judged as an excavator by the mine's rule"
 )
 
 
@@ -49,7 +49,7 @@ def relabel(
     tracks: list[Track | None],
     opted: frozenset[int],
 ) -> tuple[list[Verdict | None], list[bool]]:
-    """The verdicts the rule judges, and whether each object stands inside a licence.
+    """The verdicts the rule judges, and whether each object stands where digging is watched.
     `probe`: the verdicts with the hinted classes counted as mining equipment; a truck
     whose track carries the hint takes its probe verdict when its mine is in `opted`."""
     out = list(verdicts)
