@@ -35,7 +35,9 @@ def _pair(c: httpx.Client, s: Site, c2: int, px2: dict, at: datetime, k: int) ->
     d1 = _detect(c, batch(s, [obj1], at, frame_id=f1))
     at2 = at + timedelta(seconds=0.5)
     f2 = _frame(c, c2, PTZ2, at2, CAM2["width"], CAM2["height"], seed=10 + k)
-    obj2 = {"class": "excavator", "bbox": box(px2["cross"], w=40, h=30), "track_id": "A"}
+    # the second tower sees the spot at 2.2 m per pixel: 2.5 x 1.8 px is a 5.6 x 4 m machine
+    # (the server judges box sizes; 40 x 30 px there were 90 m and raised no alarm)
+    obj2 = {"class": "excavator", "bbox": box(px2["cross"], w=2.5, h=1.8), "track_id": "A"}
     body = {"camera_id": c2, "captured_at": at2.isoformat(), "ptz": PTZ2, "frame_id": f2}
     d2 = _detect(c, {**body, "objects": [obj2]})
     return d1, d2
