@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import shutil
+import sqlite3
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -70,13 +72,24 @@ def _truncate_pg(url: str) -> None:
     eng.dispose()
 
 
+@pytest.fixture(scope="session")
+def sqlite_template(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A SQLite file migrated once per run by Alembic; tests start from copies of it
+    (the migrations themselves are tested from an empty file in tests/test_migrations.py)."""
+    path = tmp_path_factory.mktemp("sqlite-template") / "pitwatch.db"
+    upgrade(f"sqlite:///{path}")
+    with sqlite3.connect(path) as conn:  # everything in the main file before it is copied
+        conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+    return path
+
+
 @pytest.fixture(params=["sqlite", "postgresql"])
 def db_url(request: pytest.FixtureRequest, tmp_path: Path) -> str:
     """A migrated, empty database on each backend."""
     if request.param == "sqlite":
-        url = f"sqlite:///{tmp_path / 'pitwatch.db'}"
-        upgrade(url)
-        return url
+        path = tmp_path / "pitwatch.db"
+        shutil.copyfile(request.getfixturevalue("sqlite_template"), path)
+        return f"sqlite:///{path}"
     url = request.getfixturevalue("pg_base_url")
     if url not in _pg_migrated:
         upgrade(url)

@@ -587,3 +587,23 @@ def test_live_sources_keep_no_answers(tmp_path: Path) -> None:
     (tmp_path / "clip.mp4").write_bytes(b"")
     assert keeps_answers(str(tmp_path)) and keeps_answers(str(tmp_path / "clip.mp4"))
     assert not keeps_answers("rtsp://cam.example/stream1")
+
+
+def test_grey_bgra_frames_and_boxes_off_the_frame_are_classified() -> None:
+    """A BGRA frame is read as its BGR, a grey one (no hue: no yellow paint) is not an
+    excavator (a bright blob may be a white truck body), a box
+    past the frame's edge is clamped to it; a float frame is refused by name."""
+    frame = np.full((100, 200, 3), 120, np.uint8)
+    frame[40:50, 60:80] = (0, 160, 255)  # construction orange
+    c = BlobClassifier()
+    bgr = c.classify(frame, None, (60, 40, 79, 49))
+    assert bgr[0] == "excavator"
+    bgra = np.dstack([frame, np.full(frame.shape[:2], 255, np.uint8)])
+    assert c.classify(bgra, None, (60, 40, 79, 49)) == bgr
+    for grey in (cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY), frame[..., :1].copy()):
+        cls, conf = c.classify(grey, None, (60, 40, 79, 49))
+        assert cls != "excavator" and 0.0 <= conf <= 1.0
+    assert c.classify(frame, None, (300, 40, 320, 49))[0] == "unknown"
+    assert c.classify(frame, None, (-50, -50, -10, -10))[0] == "unknown"
+    with pytest.raises(ValueError, match="8-bit"):
+        c.classify(frame.astype(np.float32), None, (60, 40, 79, 49))

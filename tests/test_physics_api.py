@@ -9,10 +9,11 @@ from datetime import datetime, timedelta
 from typing import Any, get_args
 
 from fastapi.testclient import TestClient
-from sqlalchemy import create_engine, select
+from sqlalchemy import create_engine, select, update
 from sqlalchemy.orm import Session
 
 from app.api.physics_schemas import HintName, PlausibilityName
+from app.db.detection_models import Detection
 from app.db.event_models import LiveEvent
 from app.rules.physics import SUSPECTED_EXCAVATOR, Plausibility
 from tests.conftest import ADMIN
@@ -39,7 +40,7 @@ def test_the_literals_are_the_rules_own() -> None:
     assert get_args(HintName) == (SUSPECTED_EXCAVATOR,)
 
 
-def test_listing_shows_physics_and_filters_by_plausibility(client: TestClient) -> None:
+def test_listing_shows_physics_and_filters_by_plausibility(client: TestClient, db_url: str) -> None:
     s = make_site(client)
     t = t0()
     ok, big = _post(
@@ -75,6 +76,18 @@ def test_listing_shows_physics_and_filters_by_plausibility(client: TestClient) -
     assert ids("&plausibility=too_fast&plausibility=airborne") == set()
     assert ids("&plausibility=plausible&plausibility=implausible") == {ok["id"], big["id"]}
     assert ids("&plausibility=too_small&camera_id=" + str(s.camera_id)) == set()
+    # a detection stored before the physics has no verdict: `unjudged` finds it
+    (old,) = _post(
+        client, s, [{"class": "excavator", "bbox": box(s.px["cross"]), "track_id": "old"}], t
+    )
+    eng = create_engine(db_url)
+    with eng.begin() as conn:
+        conn.execute(update(Detection).where(Detection.id == old["id"]).values(plausibility=None))
+    eng.dispose()
+    assert ids("&plausibility=unjudged") == {old["id"]}
+    assert ids("&plausibility=plausible&plausibility=unjudged") == {ok["id"], old["id"]}
+    assert ids("&plausibility=plausible") == {ok["id"]}
+    assert ids("&plausibility=implausible") == {big["id"]}
     # the OGC collection carries the verdict and the measured values flat
     r = client.get("/ogc/collections/detections/items", headers=ADMIN)
     assert r.status_code == 200, r.text

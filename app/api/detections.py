@@ -173,7 +173,8 @@ def get_detections(
         list[PlausibilityFilter] | None,
         Query(
             description="only these physics verdicts (repeat the parameter for several); "
-            "`implausible`: any verdict but plausible"
+            "`implausible`: any verdict but plausible; `unjudged`: without a verdict "
+            "(unlocated, or stored before the physics)"
         ),
     ] = None,
 ) -> dict[str, Any]:

@@ -9,16 +9,19 @@ from pydantic import BaseModel, Field
 
 # the physics verdict of a detection (tests/test_physics_api.py checks it is the enum's)
 PlausibilityName = Literal["plausible", "too_small", "too_large", "too_fast", "airborne"]
-# what GET /detections?plausibility= takes: a verdict, or `implausible` for any but plausible
+# what GET /detections?plausibility= takes: a verdict, `implausible` for any but plausible,
+# `unjudged` for those without a verdict (unlocated, or stored before the physics)
 PlausibilityFilter = Literal[
-    "plausible", "too_small", "too_large", "too_fast", "airborne", "implausible"
+    "plausible", "too_small", "too_large", "too_fast", "airborne", "implausible", "unjudged"
 ]
 IMPLAUSIBLE = "implausible"
 # a track's re-labelling hint (app/rules/physics.py `hint`)
 HintName = Literal["suspected_excavator"]
 HINT_DOC = (
     "a re-labelling hint for the supervisor: suspected_excavator is a truck that has stood "
-    "still (under 0.3 m/s) for 10 minutes inside a licence, digging perhaps; it changes the "
+    "within 5 m of one place (and 3 sigma of its jitter, unseen no longer than 180 s) for 10 "
+    "minutes where digging is watched (inside a licence, near or across its border, in a "
+    "restricted zone), digging perhaps; it changes the "
     "alarm rule only where the mine's suspected_excavator_alarms is on"
 )
 PLAUSIBILITY_DOC = (

@@ -128,9 +128,12 @@ class BlobClassifier:
         speed_px_s: float | None = None,
     ) -> Features:
         """Measure a blob: `box` [x1, y1, x2, y2] (inclusive pixel centres), `mask` the
-        frame's foreground (None: the whole box), `speed_px_s` its track's image speed."""
+        frame's foreground (None: the whole box), `speed_px_s` its track's image speed.
+        Grey, one-channel and BGRA frames are taken as BGR; a box off the frame is clamped."""
+        frame_bgr = as_bgr(frame_bgr)
         h_img, w_img = frame_bgr.shape[:2]
-        x1, y1 = max(int(np.floor(box[0])), 0), max(int(np.floor(box[1])), 0)
+        x1 = min(max(int(np.floor(box[0])), 0), w_img - 1)
+        y1 = min(max(int(np.floor(box[1])), 0), h_img - 1)
         x2, y2 = min(int(np.ceil(box[2])), w_img - 1), min(int(np.ceil(box[3])), h_img - 1)
         x2, y2 = max(x2, x1), max(y2, y1)
         crop = frame_bgr[y1 : y2 + 1, x1 : x2 + 1]
@@ -216,6 +219,19 @@ class BlobClassifier:
                 ev *= 1.0 if d <= HU_MAX_DISTANCE else 0.5
             out[t.cls] = max(out.get(t.cls, 0.0), ev)
         return out
+
+
+def as_bgr(frame: np.ndarray) -> np.ndarray:
+    """The frame as 8-bit BGR: grey and one-channel frames repeated, BGRA's alpha dropped."""
+    if frame.dtype != np.uint8:
+        raise ValueError(f"frames are 8-bit, not {frame.dtype}")
+    if frame.ndim == 2 or (frame.ndim == 3 and frame.shape[2] == 1):
+        return cv2.cvtColor(frame.reshape(frame.shape[:2]), cv2.COLOR_GRAY2BGR)
+    if frame.ndim == 3 and frame.shape[2] == 4:
+        return cv2.cvtColor(frame, cv2.COLOR_BGRA2BGR)
+    if frame.ndim != 3 or frame.shape[2] != 3 or frame.size == 0:
+        raise ValueError(f"a frame is H x W (x 1, 3 or 4), not {frame.shape}")
+    return frame
 
 
 def _shape(m: np.ndarray) -> tuple[float, float, float, tuple[float, ...]]:

@@ -146,6 +146,9 @@ def link_streak(
     return int(res.rowcount or 0)  # type: ignore[attr-defined]
 
 
+UNJUDGED = "unjudged"  # a plausibility filter's word for detections without a verdict
+
+
 def list_detections(
     session: Session,
     camera_id: int | None,
@@ -155,7 +158,8 @@ def list_detections(
     limit: int,
     plausibility: frozenset[str] | None = None,
 ) -> tuple[list[Detection], str | None]:
-    """Stored detections, newest first, filtered (`plausibility`: these verdicts only)."""
+    """Stored detections, newest first, filtered (`plausibility`: these verdicts only;
+    `unjudged` in it: also those without one, unlocated or stored before issue 21)."""
     stmt = select(Detection)
     if camera_id is not None:
         stmt = stmt.where(Detection.camera_id == camera_id)
@@ -164,5 +168,9 @@ def list_detections(
     if since is not None:
         stmt = stmt.where(Detection.captured_at >= since)
     if plausibility is not None:
-        stmt = stmt.where(Detection.plausibility.in_(sorted(plausibility)))
+        verdicts = sorted(plausibility - {UNJUDGED})
+        judged = Detection.plausibility.in_(verdicts)
+        if UNJUDGED in plausibility:
+            judged = or_(judged, Detection.plausibility.is_(None))
+        stmt = stmt.where(judged)
     return paginate(session, stmt, Detection.id, cursor, limit, descending=True)

@@ -3,7 +3,10 @@
 // dashed), a marker at its newest position with its 1-sigma uncertainty circle, and a
 // popup with its class, cameras (by name), how the position was found and its sigma.
 // Loaded from GET /tracks (and each track's path from GET /tracks/{id}) at start and after
-// a resync; a `track.updated` live event adds the new position at once.
+// a resync; a `track.updated` live event adds the new position at once. The popup also
+// gives the ground speed (the server's motion filter) and a re-labelling hint (issue 21:
+// a truck standing 10 minutes where digging is watched is a suspected excavator), which
+// rings the marker in amber and arrives live as `track.hinted`.
 import * as L from "/static/vendor/leaflet/leaflet-src.esm.js";
 import { api } from "./api.js";
 import { el, when } from "./dom.js";
@@ -16,6 +19,9 @@ const PATH_MAX = 300; // points of one track's path at most
 const TRACKS_MAX = 100; // tracks loaded at start
 const SWEEP_MS = 60000; // tracks not seen for RECENT_MIN are taken off this often
 const PANE = "site-tracks";
+// a speed from fewer sightings of the motion filter is not shown (the server judges speed
+// from as many: MIN_SPEED_UPDATES in app/rules/physics.py); sparse paths restart the filter
+const SPEED_MIN_UPDATES = 4;
 
 let group; // the map layer of all site tracks
 let state; // the app's shared state: cameras (names), openDetail(id)
@@ -55,10 +61,40 @@ function popup(id) {
     row("sigma", sigma == null ? t("sitetrack.none") : t("sitetrack.sigma_m", { n: sigma.toFixed(1) })),
   ];
   if (height != null) rows.push(row("height", t("sitetrack.height_m", { n: height.toFixed(1) })));
+  if (info.speed_mps != null && (info.speed_updates ?? 0) >= SPEED_MIN_UPDATES) {
+    rows.push(row("speed", t("sitetrack.speed_mps", {
+      n: info.speed_mps.toFixed(1), s: (info.speed_sigma_mps ?? 0).toFixed(1),
+    })));
+  }
+  if (info.hint) {
+    rows.push(el("div", { class: "fact site-track-hint", "data-fact": "hint", "data-hint": info.hint },
+      el("dt", {}, t("sitetrack.hint")),
+      el("dd", {}, t(`sitetrack.hint_${info.hint}`),
+        ...(info.hint_since ? [el("br"), el("span", { class: "since" }, t("sitetrack.hint_since", { at: when(info.hint_since) }))] : []))));
+  }
   rows.push(row("last_seen", when(last?.captured_at ?? info.last_seen_at)));
   if (alarms.length) rows.push(row("alarms", ...alarms.flatMap((a, k) => (k ? [" ", a] : [a]))));
   return el("div", { class: "site-track-popup", "data-site-track": id },
     el("strong", {}, t("sitetrack.title", { id })), el("dl", { class: "facts" }, ...rows));
+}
+
+// an opened popup: the track's speed, hint and open alarms as the server has them now (live
+// events carry positions, not the motion filter's speed)
+async function refresh(id, pop) {
+  const asked = shown.get(id);
+  if (!asked) return;
+  const seq = (asked.refreshed = (asked.refreshed ?? 0) + 1); // only the newest answer counts
+  try {
+    const info = await api(`/tracks/${id}?limit=1`);
+    delete info.points;
+    delete info.points_truncated;
+    const entry = shown.get(id);
+    if (!entry || entry.refreshed !== seq) return;
+    entry.info = { ...entry.info, ...info };
+    if (pop.isOpen()) pop.setContent(popup(id));
+  } catch (err) {
+    console.warn(`site track ${id} not refreshed: ${err.message}`);
+  }
 }
 
 function mark(layer, id, extra = {}) {
@@ -86,6 +122,9 @@ function runs(points) {
 
 function draw(id) {
   const entry = shown.get(id);
+  // a popup being read stays open across a live redraw (and is refreshed as it reopens)
+  const reading = entry.marker?.isPopupOpen() ?? false;
+  entry.marker = null;
   entry.layer.clearLayers();
   const pts = entry.points;
   const last = pts.at(-1);
@@ -108,14 +147,25 @@ function draw(id) {
     }), id, { "data-source": source, "data-sigma": sigma.toFixed(2) }).addTo(entry.layer);
   }
   // a ring larger than an alarm's marker, so it still shows around one at the same place
-  mark(L.circleMarker([lat, lon], {
+  entry.marker = mark(L.circleMarker([lat, lon], {
     radius: 9, weight: 3, color: colour(`site-track-${source}`), fillColor: colour(`site-track-${source}`),
     fillOpacity: 0.35, dashArray: source === "fused" ? null : "3 3", pane: PANE,
     className: `site-track-marker site-track-marker-${source}`,
   }), id, { "data-source": source, "data-points": pts.length })
-    .bindPopup(() => popup(id), { minWidth: 220, maxWidth: 320, className: "site-track-popup-box" })
-    .bindTooltip(() => el("span", {}, t("sitetrack.tip", { cls: className(entry.info.cls), id, source: sourceText(source, last?.camera_ids ?? entry.info.camera_ids) })))
+    .bindPopup(entry.popup ??= L.popup({ minWidth: 220, maxWidth: 320, className: "site-track-popup-box" })
+      .setContent(() => popup(id)))
+    .on("popupopen", (e) => refresh(id, e.popup))
+    .bindTooltip(() => el("span", {}, t("sitetrack.tip", { cls: className(entry.info.cls), id, source: sourceText(source, last?.camera_ids ?? entry.info.camera_ids) }),
+      entry.info.hint ? ` · ${t("sitetrack.legend_hinted")}` : ""))
     .addTo(entry.layer);
+  // a hinted track: an amber ring outside the marker (the popup says why)
+  if (entry.info.hint) {
+    mark(L.circleMarker([lat, lon], {
+      radius: 14, weight: 2, color: colour("site-track-hinted"), fill: false, dashArray: "2 3",
+      interactive: false, pane: PANE, className: "site-track-hinted",
+    }), id, { "data-hint": entry.info.hint }).addTo(entry.layer);
+  }
+  if (reading) entry.marker.openPopup();
 }
 
 function entryOf(info) {
@@ -171,6 +221,15 @@ export function noteTrackPoint(p) {
   draw(id);
 }
 
+// a track got a re-labelling hint (live): its site track is ringed and its popup says so
+export function noteHint(h) {
+  const entry = shown.get(h?.site_track_id);
+  if (!entry || !h.hint) return;
+  entry.info.hint = h.hint;
+  entry.info.hint_since = h.hint_since;
+  draw(h.site_track_id);
+}
+
 // an alarm of a shown track opened or changed: its popup lists the open ones
 function noteAlarm(a) {
   const entry = shown.get(a?.site_track_id);
@@ -199,6 +258,9 @@ function legendRows() {
       el("span", { class: `sw site-track-sw site-track-sw-${s}`, style: `border-color:${colour(`site-track-${s}`)}` }),
       t(`sitetrack.legend_${s}`)));
   }
+  box.append(el("div", { "data-site-hint": "" },
+    el("span", { class: "sw site-track-sw-hinted", style: `border-color:${colour("site-track-hinted")}` }),
+    t("sitetrack.legend_hinted")));
 }
 
 // start: the map, the layer to draw in, the app's state; the live events through "pw:event"
@@ -212,6 +274,7 @@ export async function initSiteTracks(map, layer, appState) {
   document.addEventListener("pw:event", (e) => {
     const { type, data } = e.detail ?? {};
     if (type === "track.updated") noteTrackPoint(data);
+    else if (type === "track.hinted") noteHint(data);
     else if (type === "alarm.raised" || type === "alarm.updated") noteAlarm(data);
     else if (type === "stream.resync") loadSiteTracks().catch((err) => console.warn(`site tracks not reloaded: ${err.message}`));
   });

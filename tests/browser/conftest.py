@@ -45,3 +45,14 @@ def sign_in(page, base: str, user: str, password: str) -> None:  # type: ignore[
     page.fill("input[name=password]", password)
     page.click("button[type=submit]")
     page.wait_for_selector("body[data-ready='1']", timeout=15000)
+
+
+def watch_errors(page, responses: bool = False) -> list[str]:  # type: ignore[no-untyped-def]
+    """The page's uncaught errors and console errors as they come (and, with `responses`,
+    every answer of 400 or more with its URL), for a test to assert there are none."""
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    if responses:
+        page.on("response", lambda r: r.status >= 400 and errors.append(f"{r.status} {r.url}"))
+    return errors

@@ -15,7 +15,7 @@ import httpx
 import numpy as np
 import pytest
 
-from tests.browser.conftest import SHOTS
+from tests.browser.conftest import SHOTS, watch_errors
 from tests.conftest import ADMIN, ROOT
 from tests.ingest_helpers import PTZ, Site, batch, box, fast_alarms, make_site, t0
 from tests.servers import running_server, server_env
@@ -136,9 +136,7 @@ def test_implausible_box_is_greyed_and_a_crop_joins_the_templates(  # type: igno
             viewport={"width": size[0], "height": size[1]}, locale="zh-CN", timezone_id=ZONE
         )
         page = ctx.new_page()
-        errors: list[str] = []
-        page.on("pageerror", lambda e: errors.append(str(e)))
-        page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+        errors = watch_errors(page)
         sign_in(page, base, "wang")
 
         # the map: the implausible detection's marker greyed and faint, the other coloured
