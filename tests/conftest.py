@@ -7,6 +7,7 @@ import shutil
 import sqlite3
 import uuid
 from collections.abc import Iterator
+from contextlib import closing
 from pathlib import Path
 
 import pytest
@@ -74,12 +75,13 @@ def _truncate_pg(url: str) -> None:
 
 @pytest.fixture(scope="session")
 def sqlite_template(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A SQLite file migrated once per run by Alembic; tests start from copies of it
-    (the migrations themselves are tested from an empty file in tests/test_migrations.py)."""
+    """A SQLite file migrated once per run by Alembic, from empty; tests start from copies
+    of it (tests/test_migrations.py goes down and up again from such a copy)."""
     path = tmp_path_factory.mktemp("sqlite-template") / "pitwatch.db"
     upgrade(f"sqlite:///{path}")
-    with sqlite3.connect(path) as conn:  # everything in the main file before it is copied
-        conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+    with closing(sqlite3.connect(path)) as conn:  # all in the main file before it is copied
+        busy, _, _ = conn.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchone()
+    assert busy == 0, "the migrated template's WAL could not be checkpointed"
     return path
 
 

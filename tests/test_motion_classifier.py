@@ -594,7 +594,7 @@ def test_grey_bgra_frames_and_boxes_off_the_frame_are_classified() -> None:
     excavator (a bright blob may be a white truck body), a box
     past the frame's edge is clamped to it; a float frame is refused by name."""
     frame = np.full((100, 200, 3), 120, np.uint8)
-    frame[40:50, 60:80] = (0, 160, 255)  # construction orange
+    frame[40:50, 60:80] = (0, 160, 255)  # construction yellow (hue 38: above the split)
     c = BlobClassifier()
     bgr = c.classify(frame, None, (60, 40, 79, 49))
     assert bgr[0] == "excavator"
@@ -603,7 +603,15 @@ def test_grey_bgra_frames_and_boxes_off_the_frame_are_classified() -> None:
     for grey in (cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY), frame[..., :1].copy()):
         cls, conf = c.classify(grey, None, (60, 40, 79, 49))
         assert cls != "excavator" and 0.0 <= conf <= 1.0
-    assert c.classify(frame, None, (300, 40, 320, 49))[0] == "unknown"
-    assert c.classify(frame, None, (-50, -50, -10, -10))[0] == "unknown"
+    # wholly off the frame: nothing to judge, even beside an excavator at the frame's edge
+    edge = frame.copy()
+    edge[40:50, 180:200] = (0, 160, 255)
+    assert c.classify(edge, None, (180, 40, 199, 49))[0] == "excavator"
+    assert c.classify(edge, None, (200.5, 40, 230, 49)) == ("unknown", 1.0)
+    assert c.classify(frame, None, (-50, -50, -10, -10)) == ("unknown", 1.0)
+    # a box reaching past the edge is clamped to the part in the frame
+    assert c.classify(edge, None, (180, 40, 230, 49))[0] == "excavator"
     with pytest.raises(ValueError, match="8-bit"):
         c.classify(frame.astype(np.float32), None, (60, 40, 79, 49))
+    with pytest.raises(ValueError, match="empty"):
+        c.classify(np.zeros((0, 0), np.uint8), None, (0, 0, 1, 1))

@@ -12,10 +12,10 @@ from fastapi.testclient import TestClient
 from sqlalchemy import create_engine, select, update
 from sqlalchemy.orm import Session
 
-from app.api.physics_schemas import HintName, PlausibilityName
+from app.api.physics_schemas import HintName, PlausibilityFilter, PlausibilityName
 from app.db.detection_models import Detection
 from app.db.event_models import LiveEvent
-from app.rules.physics import SUSPECTED_EXCAVATOR, Plausibility
+from app.rules.physics import IMPLAUSIBLE, SUSPECTED_EXCAVATOR, UNJUDGED, Plausibility
 from tests.conftest import ADMIN
 from tests.ingest_helpers import Site, batch, box, fast_alarms, make_site, t0
 
@@ -38,6 +38,7 @@ def _listed(client: TestClient, query: str = "") -> list[dict[str, Any]]:
 def test_the_literals_are_the_rules_own() -> None:
     assert set(get_args(PlausibilityName)) == {p.value for p in Plausibility}
     assert get_args(HintName) == (SUSPECTED_EXCAVATOR,)
+    assert get_args(PlausibilityFilter) == (*get_args(PlausibilityName), IMPLAUSIBLE, UNJUDGED)
 
 
 def test_listing_shows_physics_and_filters_by_plausibility(client: TestClient, db_url: str) -> None:
@@ -88,6 +89,7 @@ def test_listing_shows_physics_and_filters_by_plausibility(client: TestClient, d
     assert ids("&plausibility=plausible&plausibility=unjudged") == {ok["id"], old["id"]}
     assert ids("&plausibility=plausible") == {ok["id"]}
     assert ids("&plausibility=implausible") == {big["id"]}
+    assert ids("&plausibility=implausible&plausibility=unjudged") == {big["id"], old["id"]}
     # the OGC collection carries the verdict and the measured values flat
     r = client.get("/ogc/collections/detections/items", headers=ADMIN)
     assert r.status_code == 200, r.text
@@ -198,6 +200,14 @@ def test_a_truck_standing_in_the_licence_is_hinted_and_raises_no_alarm(
     exc = {"class": "excavator", "bbox": box(s.px["inside"]), "track_id": "real"}
     d = _post(client, s, [exc], start + timedelta(seconds=STEP_S * STILL_BATCHES))[0]
     assert d["relation"] == "below_floor" and d["alarm_id"] is not None, d
+    # the truck drives off (40 px, some 40 m in 30 s): the hint is cleared, and said so live
+    u, v = s.px["inside"]
+    off = {"class": "truck", "bbox": box((u + 40, v)), "track_id": "digger"}
+    moved = _post(client, s, [off], start + timedelta(seconds=STEP_S * (STILL_BATCHES + 1)))[0]
+    assert moved["plausibility"] == "plausible" and moved["physics"]["hint"] is None, moved
+    assert _site_track(client, start, moved["site_track_id"])["hint"] is None
+    evs = _hinted_events(db_url)
+    assert [(e["hint"], e["detection_id"]) for e in evs[1:]] == [(None, moved["id"])], evs
 
 
 def test_with_the_mines_rule_a_hinted_truck_is_judged_as_an_excavator(

@@ -12,7 +12,6 @@ from pydantic import Field
 from app.api.deps import DB, Ingestor, Reader, get_settings
 from app.api.params import CLASS_PATTERN, Bound, DbId, IdQ, IngestPtz, Instant, Paging
 from app.api.physics_schemas import (
-    IMPLAUSIBLE,
     PLAUSIBILITY_DOC,
     PhysicsOut,
     PlausibilityFilter,
@@ -31,6 +30,7 @@ from app.api.schemas import (
 )
 from app.config import Settings
 from app.rules.kinds import RelationName
+from app.rules.physics import IMPLAUSIBLE
 from app.services.detections import list_detections
 from app.services.idempotency import body_hash, idempotency_scope, replay
 from app.services.ingest import IngestConfig, ingest

@@ -14,14 +14,15 @@ PlausibilityName = Literal["plausible", "too_small", "too_large", "too_fast", "a
 PlausibilityFilter = Literal[
     "plausible", "too_small", "too_large", "too_fast", "airborne", "implausible", "unjudged"
 ]
-IMPLAUSIBLE = "implausible"
 # a track's re-labelling hint (app/rules/physics.py `hint`)
 HintName = Literal["suspected_excavator"]
 HINT_DOC = (
     "a re-labelling hint for the supervisor: suspected_excavator is a truck that has stood "
-    "within 5 m of one place (and 3 sigma of its jitter, unseen no longer than 180 s) for 10 "
-    "minutes where digging is watched (inside a licence, near or across its border, in a "
-    "restricted zone), digging perhaps; it changes the "
+    "for 10 minutes within 3 sigma of where it stopped (5 m of body movement plus the "
+    "position jitter; unseen no longer than 180 s) where digging is watched (where mining "
+    "equipment would be judged inside, near the boundary, with an expired licence, below "
+    "the floor or above the ceiling, cross border, illegal mining or in a restricted "
+    "zone), digging perhaps; it changes the "
     "alarm rule only where the mine's suspected_excavator_alarms is on"
 )
 PLAUSIBILITY_DOC = (

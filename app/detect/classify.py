@@ -84,6 +84,9 @@ class Features:
     template: dict[str, float] = field(default_factory=dict)  # class: evidence 0..1
 
 
+NOTHING = Features(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, (), None)  # a box with no pixel in the frame
+
+
 @dataclass
 class _FrameStats:
     key: tuple[int, tuple[int, ...], int]
@@ -97,10 +100,19 @@ class BlobClassifier:
     def __init__(self, templates: list[Template] | None = None) -> None:
         self.templates = list(templates or [])
         self._stats: _FrameStats | None = None
+        self._converted: tuple[np.ndarray, np.ndarray] | None = None  # (given, as BGR)
 
     def add_templates(self, templates: list[Template]) -> None:
         """Extend the silhouette library."""
         self.templates.extend(templates)
+
+    def _bgr(self, frame: np.ndarray) -> np.ndarray:
+        """The frame as BGR, converted once for all its blobs (a BGR frame as it is)."""
+        if frame.ndim == 3 and frame.shape[2] == 3:
+            return as_bgr(frame)
+        if self._converted is None or self._converted[0] is not frame:
+            self._converted = (frame, as_bgr(frame))
+        return self._converted[1]
 
     def _frame(self, frame: np.ndarray) -> _FrameStats:
         """Grey-world gains and brightness scale of a frame (cached for its blobs)."""
@@ -130,8 +142,10 @@ class BlobClassifier:
         """Measure a blob: `box` [x1, y1, x2, y2] (inclusive pixel centres), `mask` the
         frame's foreground (None: the whole box), `speed_px_s` its track's image speed.
         Grey, one-channel and BGRA frames are taken as BGR; a box off the frame is clamped."""
-        frame_bgr = as_bgr(frame_bgr)
+        frame_bgr = self._bgr(frame_bgr)
         h_img, w_img = frame_bgr.shape[:2]
+        if box[2] < 0 or box[3] < 0 or box[0] > w_img - 1 or box[1] > h_img - 1:
+            return NOTHING  # wholly off the frame: no pixels to judge
         x1 = min(max(int(np.floor(box[0])), 0), w_img - 1)
         y1 = min(max(int(np.floor(box[1])), 0), h_img - 1)
         x2, y2 = min(int(np.ceil(box[2])), w_img - 1), min(int(np.ceil(box[3])), h_img - 1)
@@ -225,11 +239,13 @@ def as_bgr(frame: np.ndarray) -> np.ndarray:
     """The frame as 8-bit BGR: grey and one-channel frames repeated, BGRA's alpha dropped."""
     if frame.dtype != np.uint8:
         raise ValueError(f"frames are 8-bit, not {frame.dtype}")
+    if frame.size == 0:
+        raise ValueError(f"an empty frame {frame.shape}")
     if frame.ndim == 2 or (frame.ndim == 3 and frame.shape[2] == 1):
         return cv2.cvtColor(frame.reshape(frame.shape[:2]), cv2.COLOR_GRAY2BGR)
     if frame.ndim == 3 and frame.shape[2] == 4:
         return cv2.cvtColor(frame, cv2.COLOR_BGRA2BGR)
-    if frame.ndim != 3 or frame.shape[2] != 3 or frame.size == 0:
+    if frame.ndim != 3 or frame.shape[2] != 3:
         raise ValueError(f"a frame is H x W (x 1, 3 or 4), not {frame.shape}")
     return frame
 
@@ -253,6 +269,8 @@ def _shape(m: np.ndarray) -> tuple[float, float, float, tuple[float, ...]]:
 
 def decide(f: Features) -> tuple[str, float]:
     """The class from measured features (the thresholds above)."""
+    if f.pixels == 0:
+        return UNKNOWN, 1.0
     if not ASPECT_RANGE[0] <= f.aspect <= ASPECT_RANGE[1]:
         return UNKNOWN, 0.8
     if f.solidity < MIN_SOLIDITY or f.extent < MIN_EXTENT:

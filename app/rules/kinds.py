@@ -102,7 +102,7 @@ class EventType(StrEnum):
     CAMERA_RECOVERED = "camera.recovered"
     CAMERA_CHECKED = "camera.checked"
     TRACK_UPDATED = "track.updated"
-    TRACK_HINTED = "track.hinted"  # a track got a re-labelling hint (suspected_excavator)
+    TRACK_HINTED = "track.hinted"  # a track got (or lost: hint null) a re-labelling hint
 
 
 # the relations of a detection that raise an alarm (camera_fault comes from the camera checks)

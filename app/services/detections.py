@@ -24,7 +24,7 @@ from sqlalchemy.orm import Session
 from app.db.base import utcnow
 from app.db.detection_models import Detection
 from app.db.pagination import paginate
-from app.rules.physics import Plausibility
+from app.rules.physics import UNJUDGED, Plausibility
 
 PLAUSIBLE = Plausibility.PLAUSIBLE.value
 
@@ -144,9 +144,6 @@ def link_streak(
         .values(alarm_id=alarm_id)
     )
     return int(res.rowcount or 0)  # type: ignore[attr-defined]
-
-
-UNJUDGED = "unjudged"  # a plausibility filter's word for detections without a verdict
 
 
 def list_detections(

@@ -1,7 +1,7 @@
 """The suspected-excavator hint around the alarm rule (issue 21): where a truck stands,
 judged as if it were mining equipment (the hint needs it inside a licence); a hinted truck
 judged as an excavator where its mine's rule says so; the hint in the detection answer and
-a `track.hinted` live event when a track first gets it."""
+a `track.hinted` live event when a track gets it or loses it."""
 
 from __future__ import annotations
 
@@ -86,11 +86,12 @@ def annotate(tracks: list[Track | None], dets: list[DetRow]) -> None:
 def announce(
     session: Session, hinted: dict[int, str | None], tracks: list[Track | None], dets: list[DetRow]
 ) -> None:
-    """A `track.hinted` event for each track that has just got a hint (after the rows are
-    stored: the event names its detection)."""
+    """A `track.hinted` event for each track whose hint has just changed: got one, or lost
+    it (`hint` null: the truck moved off) — after the rows are stored: the event names its
+    detection."""
     told: set[int] = set()
     for tr, det in zip(tracks, dets, strict=True):
-        if tr is None or tr.hint is None or hinted.get(id(tr)) == tr.hint or id(tr) in told:
+        if tr is None or id(tr) not in hinted or hinted[id(tr)] == tr.hint or id(tr) in told:
             continue
         told.add(id(tr))
         events.publish(

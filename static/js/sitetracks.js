@@ -10,7 +10,7 @@
 import * as L from "/static/vendor/leaflet/leaflet-src.esm.js";
 import { api } from "./api.js";
 import { el, when } from "./dom.js";
-import { t } from "./i18n.js";
+import { has, t } from "./i18n.js";
 import { colour } from "./palette.js";
 import { className } from "./vocab.js";
 
@@ -41,6 +41,11 @@ function sourceText(source, cameraIds) {
     : t("sitetrack.source_single");
 }
 
+// a hint in words (a hint the server learnt after this page: its wire name)
+function hintText(hint, known = `sitetrack.hint_${hint}`) {
+  return has(`sitetrack.hint_${hint}`) ? t(known) : hint;
+}
+
 // the popup: text nodes only (camera names are typed by people)
 function popup(id) {
   const entry = shown.get(id);
@@ -69,7 +74,7 @@ function popup(id) {
   if (info.hint) {
     rows.push(el("div", { class: "fact site-track-hint", "data-fact": "hint", "data-hint": info.hint },
       el("dt", {}, t("sitetrack.hint")),
-      el("dd", {}, t(`sitetrack.hint_${info.hint}`),
+      el("dd", {}, hintText(info.hint),
         ...(info.hint_since ? [el("br"), el("span", { class: "since" }, t("sitetrack.hint_since", { at: when(info.hint_since) }))] : []))));
   }
   rows.push(row("last_seen", when(last?.captured_at ?? info.last_seen_at)));
@@ -78,22 +83,36 @@ function popup(id) {
     el("strong", {}, t("sitetrack.title", { id })), el("dl", { class: "facts" }, ...rows));
 }
 
+// Leaflet pans the map to a popup as it opens or changes: not when a live redraw reopens it
+// or an answer refreshes it (the supervisor may be dragging the map)
+function quietly(pop, fn) {
+  const pan = pop.options.autoPan;
+  pop.options.autoPan = false;
+  try { fn(); } finally { pop.options.autoPan = pan; }
+}
+
 // an opened popup: the track's speed, hint and open alarms as the server has them now (live
-// events carry positions, not the motion filter's speed)
-async function refresh(id, pop) {
-  const asked = shown.get(id);
-  if (!asked) return;
-  const seq = (asked.refreshed = (asked.refreshed ?? 0) + 1); // only the newest answer counts
+// events carry positions, not the motion filter's speed); one request at a time per track,
+// and one more after it when asked meanwhile; a changed hint redraws the ring
+async function refresh(id) {
+  const entry = shown.get(id);
+  if (!entry) return;
+  if (entry.refreshing) { entry.again = true; return; }
+  entry.refreshing = true;
   try {
     const info = await api(`/tracks/${id}?limit=1`);
     delete info.points;
     delete info.points_truncated;
-    const entry = shown.get(id);
-    if (!entry || entry.refreshed !== seq) return;
+    if (shown.get(id) !== entry) return;
+    const hintBefore = entry.info.hint ?? null;
     entry.info = { ...entry.info, ...info };
-    if (pop.isOpen()) pop.setContent(popup(id));
+    if ((entry.info.hint ?? null) !== hintBefore) draw(id);
+    else if (entry.popup?.isOpen()) quietly(entry.popup, () => entry.popup.update());
   } catch (err) {
     console.warn(`site track ${id} not refreshed: ${err.message}`);
+  } finally {
+    entry.refreshing = false;
+    if (entry.again) { entry.again = false; refresh(id); }
   }
 }
 
@@ -154,9 +173,9 @@ function draw(id) {
   }), id, { "data-source": source, "data-points": pts.length })
     .bindPopup(entry.popup ??= L.popup({ minWidth: 220, maxWidth: 320, className: "site-track-popup-box" })
       .setContent(() => popup(id)))
-    .on("popupopen", (e) => refresh(id, e.popup))
+    .on("popupopen", () => refresh(id))
     .bindTooltip(() => el("span", {}, t("sitetrack.tip", { cls: className(entry.info.cls), id, source: sourceText(source, last?.camera_ids ?? entry.info.camera_ids) }),
-      entry.info.hint ? ` · ${t("sitetrack.legend_hinted")}` : ""))
+      entry.info.hint ? ` · ${hintText(entry.info.hint, "sitetrack.legend_hinted")}` : ""))
     .addTo(entry.layer);
   // a hinted track: an amber ring outside the marker (the popup says why)
   if (entry.info.hint) {
@@ -165,7 +184,7 @@ function draw(id) {
       interactive: false, pane: PANE, className: "site-track-hinted",
     }), id, { "data-hint": entry.info.hint }).addTo(entry.layer);
   }
-  if (reading) entry.marker.openPopup();
+  if (reading) quietly(entry.popup, () => entry.marker.openPopup());
 }
 
 function entryOf(info) {
@@ -221,10 +240,12 @@ export function noteTrackPoint(p) {
   draw(id);
 }
 
-// a track got a re-labelling hint (live): its site track is ringed and its popup says so
+// a track got a re-labelling hint (live): its site track is ringed and its popup says so;
+// a track lost one (hint null): the server says whether another camera's still holds it
 export function noteHint(h) {
   const entry = shown.get(h?.site_track_id);
-  if (!entry || !h.hint) return;
+  if (!entry) return;
+  if (!h.hint) { refresh(h.site_track_id); return; }
   entry.info.hint = h.hint;
   entry.info.hint_since = h.hint_since;
   draw(h.site_track_id);

@@ -3,12 +3,14 @@
 more than 10 minutes (real batches through POST /detections) gets the hint while the page
 is open; its site track's marker is ringed in amber at once (the `track.hinted` live
 event), the legend explains the ring, and the popup gives the hint, since when, and the
-ground speed the server's motion filter measured."""
+ground speed the server's motion filter measured (the popup stays open and is refreshed
+across live redraws); when the truck drives off, the ring goes, live."""
 
 from __future__ import annotations
 
 import json
 from datetime import UTC, datetime, timedelta
+from decimal import ROUND_HALF_UP, Decimal
 from pathlib import Path
 from zoneinfo import ZoneInfo
 
@@ -27,6 +29,12 @@ USER, PASSWORD = "zhao", "a long enough password"
 STEP_S = 30  # a batch every 30 s of capture time
 BEFORE = 12  # batches before the page opens: 5.5 minutes of standing, no hint yet
 AFTER = 14  # batches while it is open: past the 10 minutes that give the hint
+
+
+def _fixed(x: float) -> str:
+    """A number as JavaScript's toFixed(1) prints it (halves up, as the server's 2-decimal
+    values are exact in decimal)."""
+    return str(Decimal(str(x)).quantize(Decimal("0.1"), ROUND_HALF_UP))
 
 
 def _truck(s: Site) -> dict:  # type: ignore[type-arg]
@@ -58,6 +66,8 @@ def test_a_hinted_truck_is_ringed_live_and_its_popup_says_why(  # type: ignore[n
     browser, tmp_path: Path, size: tuple[int, int]
 ) -> None:
     """No ring before the hint; the ring and the popup's hint after it, live."""
+    from playwright.sync_api import expect
+
     env = server_env(f"sqlite:///{tmp_path / 'hint.db'}", tmp_path, PITWATCH_SITE_TIMEZONE=ZONE)
     with running_server(env) as base, httpx.Client(base_url=base, timeout=60) as c:
         s = make_site(c)
@@ -123,10 +133,16 @@ def test_a_hinted_truck_is_ringed_live_and_its_popup_says_why(  # type: ignore[n
         track = c.get(f"/api/v1/tracks/{st}", headers=ADMIN).json()
         assert track["speed_updates"] >= 4 and track["speed_mps"] < 1.0, track
         assert pop.count() == 1
-        speed = pop.locator("[data-fact='speed']")
-        speed.wait_for(state="visible", timeout=10000)  # after the popup's refresh
-        want = f"{track['speed_mps']:.1f} ± {track['speed_sigma_mps']:.1f} 米/秒"
-        assert want in speed.inner_text(), (want, speed.inner_text())
+        want = f"{_fixed(track['speed_mps'])} ± {_fixed(track['speed_sigma_mps'])} 米/秒"
+        expect(pop.locator("[data-fact='speed']")).to_contain_text(want, timeout=10000)
+        # the truck drives off (40 px, some 40 m): the hint is cleared, the ring goes, live
+        u, v = s.px["inside"]
+        off = {"class": "truck", "bbox": box((u + 40, v)), "track_id": "digger"}
+        body = batch(s, [off], last + timedelta(seconds=30))
+        r = c.post("/api/v1/detections", headers=ADMIN, json=body)
+        assert r.status_code == 201 and r.json()["detections"][0]["physics"]["hint"] is None
+        page.wait_for_selector(ring, state="detached", timeout=15000)
+        expect(pop.locator("[data-fact='hint']")).to_have_count(0, timeout=10000)
         SHOTS.mkdir(parents=True, exist_ok=True)
         page.screenshot(path=str(SHOTS / f"hint-{size[0]}x{size[1]}.png"))
         assert not errors, errors
