@@ -174,7 +174,7 @@ def get_detections(
         Query(
             description="only these physics verdicts (repeat the parameter for several); "
             "`implausible`: any verdict but plausible; `unjudged`: without a verdict "
-            "(unlocated, or stored before the physics)"
+            "(not on the DEM or on no-data cells, or stored before the physics)"
         ),
     ] = None,
 ) -> dict[str, Any]:

@@ -10,7 +10,7 @@ from pydantic import BaseModel, Field
 # the physics verdict of a detection (tests/test_physics_api.py checks it is the enum's)
 PlausibilityName = Literal["plausible", "too_small", "too_large", "too_fast", "airborne"]
 # what GET /detections?plausibility= takes: a verdict, `implausible` for any but plausible,
-# `unjudged` for those without a verdict (unlocated, or stored before the physics)
+# `unjudged` for those without a verdict (off the DEM or no data, or stored before it)
 PlausibilityFilter = Literal[
     "plausible", "too_small", "too_large", "too_fast", "airborne", "implausible", "unjudged"
 ]

@@ -141,7 +141,8 @@ class BlobClassifier:
     ) -> Features:
         """Measure a blob: `box` [x1, y1, x2, y2] (inclusive pixel centres), `mask` the
         frame's foreground (None: the whole box), `speed_px_s` its track's image speed.
-        Grey, one-channel and BGRA frames are taken as BGR; a box off the frame is clamped."""
+        Grey, one-channel and BGRA frames are taken as BGR; a box reaching past the frame's
+        edge is clamped to it, one wholly off it measures nothing (unknown)."""
         frame_bgr = self._bgr(frame_bgr)
         h_img, w_img = frame_bgr.shape[:2]
         if box[2] < 0 or box[3] < 0 or box[0] > w_img - 1 or box[1] > h_img - 1:

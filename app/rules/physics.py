@@ -56,7 +56,7 @@ SIGMAS = 2.0  # a verdict needs the value this many sigmas past the limit
 MIN_SPEED_UPDATES = 4  # sightings before the speed is trusted
 SUSPECT_AFTER_S = 600.0  # standing this long inside a licence: a suspected excavator
 # the words a plausibility filter takes beside the verdicts: any verdict but plausible, and
-# no verdict at all (not located on the terrain, or stored before the physics)
+# no verdict at all (off the DEM or on no data, or stored before the physics)
 IMPLAUSIBLE = "implausible"
 UNJUDGED = "unjudged"
 

@@ -156,7 +156,8 @@ def list_detections(
     plausibility: frozenset[str] | None = None,
 ) -> tuple[list[Detection], str | None]:
     """Stored detections, newest first, filtered (`plausibility`: these verdicts only;
-    `unjudged` in it: also those without one, unlocated or stored before issue 21)."""
+    `unjudged` in it: also those without one: off the DEM, no data, or stored before issue
+    21; a box in the sky is judged airborne)."""
     stmt = select(Detection)
     if camera_id is not None:
         stmt = stmt.where(Detection.camera_id == camera_id)
