@@ -12,6 +12,7 @@ from app.api.deps import get_settings
 from app.api.schemas import In, Out
 from app.errors import InvalidError
 from app.rules.kinds import DispositionName
+from app.rules.physics import CLASS_NAME
 from app.services.camera_json import normal_float
 from app.services.xml_chars import line_fault, note_fault
 
@@ -249,4 +250,4 @@ class UndoIn(In):
     note: Note = Field(default="", max_length=4000)
 
 
-CLASS_PATTERN = r"^[a-z][a-z0-9_-]{0,39}$"  # a detection class, e.g. excavator
+CLASS_PATTERN = f"^{CLASS_NAME.pattern}$"  # a detection class, e.g. excavator

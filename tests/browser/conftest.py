@@ -8,7 +8,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from tests.conftest import IN_CI, ROOT
+from tests.conftest import ADMIN, IN_CI, ROOT
 
 SHOTS = ROOT / "test-artifacts" / "screenshots"
 CHROMIUM = (
@@ -47,12 +47,28 @@ def sign_in(page, base: str, user: str, password: str) -> None:  # type: ignore[
     page.wait_for_selector("body[data-ready='1']", timeout=15000)
 
 
-def watch_errors(page, responses: bool = False) -> list[str]:  # type: ignore[no-untyped-def]
-    """The page's uncaught errors and console errors as they come (and, with `responses`,
-    every answer of 400 or more with its URL), for a test to assert there are none."""
+def watch_errors(page, min_status: int | None = None) -> list[str]:  # type: ignore[no-untyped-def]
+    """The page's uncaught errors and console errors as they come (and, with `min_status`,
+    every answer of that status or more with its method and URL: the console's "Failed to
+    load resource" names none), for a test to assert there are none."""
     errors: list[str] = []
     page.on("pageerror", lambda e: errors.append(str(e)))
     page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
-    if responses:
-        page.on("response", lambda r: r.status >= 400 and errors.append(f"{r.status} {r.url}"))
+    if min_status is not None:
+        page.on(
+            "response",
+            lambda r: (
+                r.status >= min_status and errors.append(f"{r.status} {r.request.method} {r.url}")
+            ),
+        )
     return errors
+
+
+def add_user(client, name: str, role: str, password: str) -> None:  # type: ignore[no-untyped-def]
+    """A dashboard user, made through the API with the bootstrap admin key."""
+    r = client.post(
+        "/api/v1/users",
+        headers=ADMIN,
+        json={"username": name, "role": role, "password": password},
+    )
+    assert r.status_code == 201, r.text

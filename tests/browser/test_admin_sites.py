@@ -8,7 +8,7 @@ from pathlib import Path
 import httpx
 
 from app.rules.kinds import vocabulary
-from tests.browser.conftest import SHOTS, sign_in
+from tests.browser.conftest import SHOTS, add_user, sign_in, watch_errors
 from tests.conftest import ADMIN, ROOT
 from tests.ingest_helpers import make_site, post_frame, raise_alarm, t0
 from tests.servers import running_server, server_env
@@ -17,26 +17,13 @@ PASSWORD = "a long enough password"
 
 
 def _user(c: httpx.Client, name: str, role: str) -> None:
-    r = c.post(
-        "/api/v1/users", headers=ADMIN, json={"username": name, "role": role, "password": PASSWORD}
-    )
-    assert r.status_code == 201, r.text
+    add_user(c, name, role, PASSWORD)
 
 
 def _watch(page) -> list[str]:  # type: ignore[no-untyped-def]
-    """Collect console errors and uncaught exceptions of a page."""
-    errors: list[str] = []
-    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
-
-    # a server error names its URL (the console's "Failed to load resource" does not)
-    def failed(r) -> None:  # type: ignore[no-untyped-def]
-        if r.status >= 500:
-            errors.append(f"{r.status} {r.request.method} {r.url}")
-
-    page.on("response", failed)
-    page.on("pageerror", lambda e: errors.append(str(e)))
+    """Console errors, uncaught exceptions and server errors of a page; dialogs accepted."""
     page.on("dialog", lambda d: d.accept())
-    return errors
+    return watch_errors(page, min_status=500)
 
 
 def test_admin_draws_a_zone_edits_a_licence_and_sets_up_a_camera(browser, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]

@@ -17,7 +17,7 @@ from zoneinfo import ZoneInfo
 import httpx
 import pytest
 
-from tests.browser.conftest import SHOTS, sign_in, watch_errors
+from tests.browser.conftest import SHOTS, add_user, sign_in, watch_errors
 from tests.conftest import ADMIN, ROOT
 from tests.ingest_helpers import PTZ, Site, batch, box, make_site
 from tests.servers import running_server, server_env
@@ -71,12 +71,7 @@ def test_a_hinted_truck_is_ringed_live_and_its_popup_says_why(  # type: ignore[n
     env = server_env(f"sqlite:///{tmp_path / 'hint.db'}", tmp_path, PITWATCH_SITE_TIMEZONE=ZONE)
     with running_server(env) as base, httpx.Client(base_url=base, timeout=60) as c:
         s = make_site(c)
-        r = c.post(
-            "/api/v1/users",
-            headers=ADMIN,
-            json={"username": USER, "role": "supervisor", "password": PASSWORD},
-        )
-        assert r.status_code == 201, r.text
+        add_user(c, USER, "supervisor", PASSWORD)
         start = datetime.now(UTC).replace(microsecond=0) - timedelta(minutes=20)
         _frame(c, s.camera_id, PTZ, start, 1920, 1080, seed=3)  # the camera has a picture
         first = _stand(c, s, start, range(BEFORE))
@@ -88,7 +83,7 @@ def test_a_hinted_truck_is_ringed_live_and_its_popup_says_why(  # type: ignore[n
             viewport={"width": size[0], "height": size[1]}, locale="zh-CN", timezone_id=ZONE
         )
         page = ctx.new_page()
-        errors = watch_errors(page, responses=True)
+        errors = watch_errors(page, min_status=400)
         sign_in(page, base, USER, PASSWORD)
         marker = f"path.site-track-marker[data-site-track='{st}']"
         ring = f"path.site-track-hinted[data-site-track='{st}']"
